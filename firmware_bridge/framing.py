@@ -1,0 +1,517 @@
+"""Framing: COBS + CRC-16/CCITT-FALSE, and the incremental stream decoder.
+
+``frame = COBS(payload ‖ crc16le) 0x00`` (docs/protocol.md).  No I/O here.
+
+:class:`FrameDecoder` accepts the byte stream cut anywhere: ``feed()`` a byte
+at a time or megabytes at once and the frames and counters come out the same.
+It is vectorised with numpy (frames of one encoded length are decoded as the
+rows of one array), so the same code serves a live port and a one-hour replay.
+Damage is counted, never raised; after any damage the decoder resynchronises
+at the next 0x00.
+"""
+
+from __future__ import annotations
+
+import binascii
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from firmware_bridge import messages as msgs
+from firmware_bridge.messages import ESTIMATE_DTYPE, SENSOR_DTYPE, MessageType
+from firmware_bridge.timebase import FirmwareClock
+
+CRC_INIT = 0xFFFF
+#: Smallest and largest encoded frame (without the 0x00 delimiter).
+MIN_ENCODED = msgs.MIN_PAYLOAD + 2 + 1
+MAX_ENCODED = msgs.MAX_PAYLOAD + 2 + 2
+
+
+def _crc_table() -> np.ndarray:
+    table = np.zeros(256, np.uint16)
+    for byte in range(256):
+        crc = byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
+        table[byte] = crc & 0xFFFF
+    return table
+
+
+_CRC_TABLE = _crc_table()
+
+
+def crc16(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, xorout 0)."""
+    return binascii.crc_hqx(data, CRC_INIT)
+
+
+def crc16_rows(rows: np.ndarray) -> np.ndarray:
+    """CRC-16/CCITT-FALSE of every row of a ``(n, m)`` uint8 array."""
+    crc = np.full(rows.shape[0], CRC_INIT, np.uint16)
+    for j in range(rows.shape[1]):
+        crc = (crc << 8) ^ _CRC_TABLE[(crc >> 8) ^ rows[:, j]]
+    return crc
+
+
+def cobs_encode(data: bytes) -> bytes:
+    """COBS-encode ``data`` (the result contains no 0x00; the delimiter is not added)."""
+    out = bytearray()
+    start = 0
+    n = len(data)
+    while True:
+        end = data.find(b"\0", start, min(n, start + 254))
+        if end == -1:
+            end = min(n, start + 254)
+            out.append(end - start + 1)
+            out += data[start:end]
+            if end == n:
+                return bytes(out)
+            start = end  # a full 254-byte block: no implied zero
+        else:
+            out.append(end - start + 1)
+            out += data[start:end]
+            start = end + 1
+            if start == n:
+                out.append(1)
+                return bytes(out)
+
+
+def cobs_decode(data: bytes) -> bytes:
+    """Inverse of :func:`cobs_encode`; raises ``ValueError`` on a malformed block."""
+    out = bytearray()
+    i = 0
+    n = len(data)
+    while i < n:
+        code = data[i]
+        if code == 0:
+            raise ValueError("COBS block code 0")
+        end = i + code
+        if end > n:
+            raise ValueError("COBS block runs past the end of the frame")
+        out += data[i + 1 : end]
+        i = end
+        if code != 0xFF and i < n:
+            out.append(0)
+    return bytes(out)
+
+
+def encode_payload(payload: bytes) -> bytes:
+    """One complete frame on the wire for ``payload``: COBS(payload ‖ crc) 0x00."""
+    return cobs_encode(payload + crc16(payload).to_bytes(2, "little")) + b"\0"
+
+
+def encode_message(msg: msgs.Message) -> bytes:
+    """One complete frame on the wire for ``msg``."""
+    return encode_payload(msgs.encode(msg))
+
+
+def encode_payload_rows(payloads: np.ndarray) -> np.ndarray:
+    """Frame every row of an ``(n, m)`` uint8 payload array, m ≤ 252.
+
+    Returns ``(n, m + 4)`` uint8 rows, each a complete frame ending in 0x00;
+    ``rows.tobytes()`` is the wire stream.  Vectorised COBS for the simulator.
+    """
+    n, m = payloads.shape
+    if m > 252:
+        raise ValueError("encode_payload_rows handles payloads of at most 252 bytes")
+    crc = crc16_rows(payloads)
+    data = np.empty((n, m + 2), np.uint8)
+    data[:, :m] = payloads
+    data[:, m] = crc & 0xFF
+    data[:, m + 1] = crc >> 8
+    width = m + 2
+    cols = np.arange(width)
+    # position of the next zero strictly after column j (width = the virtual end zero)
+    zero_at = np.where(data == 0, cols, width)
+    next_zero = np.minimum.accumulate(zero_at[:, ::-1], axis=1)[:, ::-1]
+    after = np.empty_like(next_zero)
+    after[:, :-1] = next_zero[:, 1:]
+    after[:, -1] = width
+    out = np.empty((n, width + 2), np.uint8)
+    out[:, 0] = next_zero[:, 0] + 1
+    out[:, 1 : width + 1] = np.where(data == 0, after - cols, data)
+    out[:, -1] = 0
+    return out
+
+
+@dataclass(slots=True)
+class FrameCounters:
+    """Running totals of a :class:`FrameDecoder`.
+
+    Every non-empty run of bytes between two 0x00 is exactly one of: a good
+    frame of a known type, an unknown type, or a bad frame (one reason each).
+    """
+
+    bytes_seen: int = 0
+    sensor: int = 0
+    hello: int = 0
+    estimate: int = 0
+    log: int = 0
+    unknown_type: int = 0
+    bad_cobs: int = 0
+    bad_crc: int = 0
+    bad_length: int = 0
+    bad_version: int = 0
+    bad_range: int = 0
+    lost_frames: int = 0
+    duplicate_frames: int = 0
+    reboots: int = 0
+    clock_wraps: int = 0
+    pending_bytes: int = 0
+
+    @property
+    def good_frames(self) -> int:
+        return self.sensor + self.hello + self.estimate + self.log
+
+    @property
+    def bad_frames(self) -> int:
+        return self.bad_cobs + self.bad_crc + self.bad_length + self.bad_version + self.bad_range
+
+    @property
+    def frames_seen(self) -> int:
+        return self.good_frames + self.unknown_type + self.bad_frames
+
+    def as_dict(self) -> dict[str, int]:
+        out = {name: getattr(self, name) for name in self.__slots__}
+        out["bad_frames"] = self.bad_frames
+        out["good_frames"] = self.good_frames
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class TimedMessage:
+    """A low-rate message with its place in the stream and on the firmware clock."""
+
+    ordinal: int  # index of the frame among all frames seen
+    time_us: int  # unwrapped firmware time
+    segment: int
+    message: msgs.Hello | msgs.Log
+
+
+
+
+def _i64() -> np.ndarray:
+    return np.zeros(0, np.int64)
+
+
+
+@dataclass(frozen=True, slots=True)
+class FrameBatch:
+    """Frames completed by one ``feed()``: high-rate types as arrays, others as objects.
+
+    ``*_time_us`` is the unwrapped firmware clock, ``*_segment`` the reboot
+    segment, ``*_end`` the stream offset of the frame's 0x00 delimiter.
+    """
+
+    sensor: np.ndarray = field(default_factory=lambda: np.zeros(0, SENSOR_DTYPE))
+    sensor_time_us: np.ndarray = field(default_factory=_i64)
+    sensor_segment: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    sensor_end: np.ndarray = field(default_factory=_i64)
+    sensor_ordinal: np.ndarray = field(default_factory=_i64)
+    estimate: np.ndarray = field(default_factory=lambda: np.zeros(0, ESTIMATE_DTYPE))
+    estimate_time_us: np.ndarray = field(default_factory=_i64)
+    estimate_ordinal: np.ndarray = field(default_factory=_i64)
+    others: tuple[TimedMessage, ...] = ()
+    reboot_times_us: tuple[int, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.sensor) + len(self.estimate) + len(self.others)
+
+    def messages(self) -> list[msgs.Message]:
+        """All decoded messages in stream order, as dataclasses (slow; for tests and tools)."""
+        items: list[tuple[int, msgs.Message]] = []
+        items += zip(self.sensor_ordinal.tolist(), msgs.sensor_messages(self.sensor), strict=True)
+        items += zip(
+            self.estimate_ordinal.tolist(), msgs.estimate_messages(self.estimate), strict=True
+        )
+        items += [(m.ordinal, m.message) for m in self.others]
+        items.sort(key=lambda item: item[0])
+        return [m for _, m in items]
+
+
+_LOW_RATE_TYPES = (MessageType.HELLO, MessageType.LOG)
+_KNOWN_TYPES = np.array([int(t) for t in MessageType], np.uint8)
+
+
+class FrameDecoder:
+    """Incremental decoder: ``feed(bytes) -> FrameBatch``, ``flush()`` at end of stream."""
+
+    def __init__(self) -> None:
+        self.counters = FrameCounters()
+        self._pending = bytearray()
+        self._discarding = False  # the pending run outgrew any frame: skip to the next 0x00
+        self._offset = 0  # stream offset of the first byte not yet fed
+        self._ordinal = 0
+        self._last_seq: int | None = None
+        self._clock = FirmwareClock()
+
+    @property
+    def offset(self) -> int:
+        """Stream offset of the next byte to be fed (= bytes fed so far)."""
+        return self._offset
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes after the last 0x00 waiting for their delimiter."""
+        return len(self._pending)
+
+    def feed(self, data: bytes | bytearray | memoryview) -> FrameBatch:
+        data = bytes(data)
+        c = self.counters
+        c.bytes_seen += len(data)
+        base = self._offset - len(self._pending)
+        self._offset += len(data)
+        arr = np.frombuffer(data, np.uint8)
+        zeros = np.flatnonzero(arr == 0)
+        if zeros.size == 0:
+            self._grow_pending(data)
+            return FrameBatch()
+        tail = data[zeros[-1] + 1 :]
+        skip_first = self._discarding
+        if self._pending:
+            buf = np.concatenate([np.frombuffer(bytes(self._pending), np.uint8), arr])
+            zeros = zeros + len(self._pending)
+        else:
+            buf = arr
+        self._pending = bytearray()
+        self._discarding = False
+        ends = zeros
+        starts = np.empty_like(ends)
+        starts[0] = 0
+        starts[1:] = ends[:-1] + 1
+        lengths = ends - starts
+        if skip_first:
+            lengths[0] = 0  # the overflowing run was already counted
+        keep = lengths > 0
+        batch = self._decode_segments(buf, starts[keep], lengths[keep], base)
+        self._grow_pending(tail)
+        return batch
+
+    def flush(self) -> int:
+        """End of stream: count an unterminated last frame as bad; return its size in bytes."""
+        size = len(self._pending)
+        if self._pending and not self._discarding:
+            self.counters.bad_length += 1
+        self._pending = bytearray()
+        self._discarding = False
+        self.counters.pending_bytes = 0
+        return size
+
+    # -- internals -------------------------------------------------------------------------
+
+    def _grow_pending(self, data: bytes) -> None:
+        if self._discarding:
+            return
+        self._pending += data
+        if len(self._pending) > MAX_ENCODED:
+            self.counters.bad_length += 1
+            self._ordinal += 1
+            self._pending = bytearray()
+            self._discarding = True
+        self.counters.pending_bytes = len(self._pending)
+
+    def _decode_segments(
+        self, buf: np.ndarray, starts: np.ndarray, lengths: np.ndarray, base: int
+    ) -> FrameBatch:
+        c = self.counters
+        n_seg = starts.size
+        ordinals = self._ordinal + np.arange(n_seg, dtype=np.int64)
+        self._ordinal += n_seg
+        ends = base + starts + lengths  # stream offset of each delimiter
+        size_ok = (lengths >= MIN_ENCODED) & (lengths <= MAX_ENCODED)
+        c.bad_length += int(n_seg - np.count_nonzero(size_ok))
+
+        # Decode every valid-size segment, grouped by encoded length.
+        pay_ord: list[np.ndarray] = []
+        pay_end: list[np.ndarray] = []
+        pay_rows: list[np.ndarray] = []
+        irregular: list[tuple[int, int, bytes]] = []  # (ordinal, end, payload) of odd lengths
+        for length in np.unique(lengths[size_ok]).tolist():
+            sel = np.flatnonzero(lengths == length)
+            rows = buf[starts[sel, None] + np.arange(length)]
+            ok, has_ff, decoded = _cobs_decode_rows(rows)
+            c.bad_cobs += int(np.count_nonzero(~ok))
+            regular = ok & ~has_ff
+            for i in np.flatnonzero(ok & has_ff).tolist():
+                raw = cobs_decode(rows[i].tobytes())
+                irregular.append((int(ordinals[sel[i]]), int(ends[sel[i]]), raw))
+            if np.any(regular):
+                dec = decoded[regular]
+                crc_ok = crc16_rows(dec[:, :-2]) == (
+                    dec[:, -2].astype(np.uint16) | (dec[:, -1].astype(np.uint16) << 8)
+                )
+                c.bad_crc += int(np.count_nonzero(~crc_ok))
+                pay_ord.append(ordinals[sel[regular][crc_ok]])
+                pay_end.append(ends[sel[regular][crc_ok]])
+                pay_rows.append(dec[crc_ok, :-2])
+
+        singles: list[tuple[int, int, bytes]] = []
+        for ordinal, end, raw in irregular:
+            if len(raw) < 2 or crc16(raw[:-2]) != int.from_bytes(raw[-2:], "little"):
+                c.bad_crc += 1
+            else:
+                singles.append((ordinal, end, raw[:-2]))
+
+        return self._classify(pay_ord, pay_end, pay_rows, singles)
+
+    def _classify(
+        self,
+        pay_ord: list[np.ndarray],
+        pay_end: list[np.ndarray],
+        pay_rows: list[np.ndarray],
+        singles: list[tuple[int, int, bytes]],
+    ) -> FrameBatch:
+        """Check headers and bodies, track sequence and clock, split by type."""
+        c = self.counters
+        # Header fields of every CRC-valid payload, in stream order.
+        heads = [(o, e, r[:, :8]) for o, e, r in zip(pay_ord, pay_end, pay_rows, strict=True)]
+        ordinal = np.concatenate([o for o, _, _ in heads] + [np.array([s[0] for s in singles], np.int64)])
+        if ordinal.size == 0:
+            return FrameBatch()
+        head = np.concatenate(
+            [h for _, _, h in heads]
+            + [np.frombuffer(b"".join(s[2][:8] for s in singles), np.uint8).reshape(-1, 8)]
+        )
+        size = np.concatenate(
+            [np.full(r.shape[0], r.shape[1], np.int64) for r in pay_rows]
+            + [np.array([len(s[2]) for s in singles], np.int64)]
+        )
+        group = np.concatenate(
+            [np.full(r.shape[0], g, np.int64) for g, r in enumerate(pay_rows)]
+            + [np.full(len(singles), -1, np.int64)]
+        )
+        row = np.concatenate(
+            [np.arange(r.shape[0], dtype=np.int64) for r in pay_rows]
+            + [np.arange(len(singles), dtype=np.int64)]
+        )
+        order = np.argsort(ordinal, kind="stable")
+        ordinal, head, size, group, row = ordinal[order], head[order], size[order], group[order], row[order]
+
+        version_ok = head[:, 0] == msgs.PROTOCOL_VERSION
+        c.bad_version += int(np.count_nonzero(~version_ok))
+        size_ok = size <= msgs.MAX_PAYLOAD
+        c.bad_length += int(np.count_nonzero(version_ok & ~size_ok))
+        tracked = version_ok & size_ok
+        ordinal, head, size, group, row = (
+            ordinal[tracked], head[tracked], size[tracked], group[tracked], row[tracked]
+        )
+        if ordinal.size == 0:
+            return FrameBatch()
+        mtype = head[:, 1]
+        seq = head[:, 2].astype(np.int64) | (head[:, 3].astype(np.int64) << 8)
+        t_us = head[:, 4:8].copy().view("<u4").reshape(-1)
+
+        ticks = self._clock.unwrap(t_us)
+        c.reboots = self._clock.reboots
+        c.clock_wraps = self._clock.wraps
+        self._track_sequence(seq, ticks.new_segment)
+
+        # Body checks per type.
+        expected = np.full(mtype.shape, -1, np.int64)
+        for t, n in msgs.PAYLOAD_SIZE.items():
+            expected[mtype == t] = n
+        is_log = mtype == MessageType.LOG
+        length_ok = np.where(
+            is_log,
+            (size >= msgs.LOG_MIN_PAYLOAD) & (size <= msgs.LOG_MAX_PAYLOAD),
+            (expected < 0) | (size == expected),
+        )
+        known = np.isin(mtype, _KNOWN_TYPES)
+        c.unknown_type += int(np.count_nonzero(~known))
+        c.bad_length += int(np.count_nonzero(known & ~length_ok))
+        good = known & length_ok
+
+        def rows_of(kind: MessageType) -> tuple[np.ndarray, np.ndarray]:
+            sel = np.flatnonzero(good & (mtype == kind))
+            width = msgs.PAYLOAD_SIZE[kind]
+            out = np.empty((sel.size, width), np.uint8)
+            for g in np.unique(group[sel]).tolist():
+                part = sel[group[sel] == g]
+                if g >= 0:
+                    out[np.searchsorted(sel, part)] = pay_rows[g][row[part]]
+                else:
+                    for k in part.tolist():
+                        out[np.searchsorted(sel, k)] = np.frombuffer(singles[row[k]][2], np.uint8)
+            return sel, out
+
+        end_all = np.empty(ordinal.size, np.int64)
+        for g, e in enumerate(pay_end):
+            m = group == g
+            end_all[m] = e[row[m]]
+        m = group == -1
+        if np.any(m):
+            end_all[m] = np.array([singles[r][1] for r in row[m].tolist()], np.int64)
+
+        sel_s, sensor_rows = rows_of(MessageType.SENSOR)
+        sensor = np.ascontiguousarray(sensor_rows).view(SENSOR_DTYPE).reshape(-1)
+        range_ok = ((sensor["ranges"] >> 2) & 0x3) != msgs.RESERVED_GYRO_CODE
+        c.bad_range += int(np.count_nonzero(~range_ok))
+        sel_s, sensor = sel_s[range_ok], sensor[range_ok]
+        c.sensor += sensor.size
+
+        sel_e, est_rows = rows_of(MessageType.ESTIMATE)
+        estimate = np.ascontiguousarray(est_rows).view(ESTIMATE_DTYPE).reshape(-1)
+        c.estimate += estimate.size
+
+        others: list[TimedMessage] = []
+        for k in np.flatnonzero(good & np.isin(mtype, _LOW_RATE_TYPES)).tolist():
+            g, r = int(group[k]), int(row[k])
+            payload = pay_rows[g][r].tobytes() if g >= 0 else singles[r][2]
+            message = msgs.decode(payload)
+            if isinstance(message, msgs.Hello):
+                c.hello += 1
+            else:
+                c.log += 1
+            others.append(
+                TimedMessage(int(ordinal[k]), int(ticks.time_us[k]), int(ticks.segment[k]), message)
+            )
+
+        return FrameBatch(
+            sensor=sensor,
+            sensor_time_us=ticks.time_us[sel_s],
+            sensor_segment=ticks.segment[sel_s],
+            sensor_end=end_all[sel_s],
+            sensor_ordinal=ordinal[sel_s],
+            estimate=estimate,
+            estimate_time_us=ticks.time_us[sel_e],
+            estimate_ordinal=ordinal[sel_e],
+            others=tuple(others),
+            reboot_times_us=tuple(ticks.time_us[ticks.new_segment].tolist()),
+        )
+
+    def _track_sequence(self, seq: np.ndarray, new_segment: np.ndarray) -> None:
+        prev = np.empty_like(seq)
+        prev[1:] = seq[:-1]
+        prev[0] = seq[0] - 1 if self._last_seq is None else self._last_seq
+        step = (seq - prev) % 65536
+        step[new_segment] = 1  # a reboot restarts the sequence: nothing was lost
+        self.counters.lost_frames += int(np.sum(np.maximum(step - 1, 0)))
+        self.counters.duplicate_frames += int(np.count_nonzero(step == 0))
+        self._last_seq = int(seq[-1])
+
+
+def _cobs_decode_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """COBS-decode every row of ``(n, L)`` nonzero bytes at once.
+
+    Returns ``(ok, has_ff, decoded)``: ``ok`` where the block chain ends exactly
+    at the end of the row, ``has_ff`` where an inner 0xFF block makes the row
+    irregular (decode it with :func:`cobs_decode`), ``decoded`` ``(n, L-1)``
+    valid for rows that are ``ok`` and not ``has_ff``.
+    """
+    n, width = rows.shape
+    pos = np.zeros(n, np.int64)
+    is_code = np.zeros((n, width), bool)
+    has_ff = np.zeros(n, bool)
+    active = np.arange(n)
+    while active.size:
+        p = pos[active]
+        is_code[active, p] = True
+        code = rows[active, p].astype(np.int64)
+        nxt = p + code
+        has_ff[active] |= (code == 0xFF) & (nxt < width)
+        pos[active] = nxt
+        active = active[nxt < width]
+    ok = pos == width
+    decoded = rows[:, 1:].copy()
+    decoded[is_code[:, 1:]] = 0
+    return ok, has_ff, decoded
