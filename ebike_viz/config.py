@@ -1,0 +1,221 @@
+"""One typed configuration for the observer, the assist command and the IMU mount.
+
+Loaded from TOML (``--config FILE.toml``) and overridden from the command
+line.  Every section and key is a field of the dataclasses below;
+an unknown key, a wrong type or a physically impossible value is a
+:class:`ConfigError` naming the key::
+
+    [bike]
+    total_mass_kg = 96.0          # bike + rider, M
+    bike_mass_kg = 26.0           # m_b
+    sensor_to_rear_axle_m = 0.5   # ℓ, IMU ahead of the rear axle
+
+    [assist]
+    assist_ratio = 0.244          # η, must stay below m_b / M (paper appendix)
+    rolling_coeff = 0.015         # f_r
+    compensation_mass_fraction = 0.9
+    max_force_N = 120.0           # motor force limit
+    min_speed_mps = 0.5           # no assist below this wheel speed
+    allow_regen = false           # negative (braking) force only if true
+
+    [imu]
+    mount = "+x,+y,+z"            # bike forward,left,up = these chip axes
+
+    [observer]
+    alpha_rad_s = 1.0             # α, bandwidth of a_lpf
+    pole_radius_rad_s = 1.0       # ω_o, Butterworth pole radius
+    max_gap_s = 0.5               # longer gaps restart the observer
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from firmware_bridge.errors import MountError
+from firmware_bridge.samples import Mount
+
+
+class ConfigError(ValueError):
+    """A configuration file or override that cannot be used; the message names the key."""
+
+
+@dataclass(frozen=True, slots=True)
+class BikeConfig:
+    total_mass_kg: float = 96.0
+    bike_mass_kg: float = 26.0
+    sensor_to_rear_axle_m: float = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class AssistConfig:
+    assist_ratio: float = 0.244
+    rolling_coeff: float = 0.015
+    compensation_mass_fraction: float = 0.9
+    max_force_N: float = 120.0
+    min_speed_mps: float = 0.5
+    allow_regen: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class ImuConfig:
+    mount: str = "+x,+y,+z"
+
+
+@dataclass(frozen=True, slots=True)
+class ObserverConfig:
+    alpha_rad_s: float = 1.0
+    pole_radius_rad_s: float = 1.0
+    max_gap_s: float = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    bike: BikeConfig = field(default_factory=BikeConfig)
+    assist: AssistConfig = field(default_factory=AssistConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    observer: ObserverConfig = field(default_factory=ObserverConfig)
+
+    @property
+    def imu_mount(self) -> Mount:
+        return Mount.parse(self.imu.mount)
+
+    def to_toml(self) -> str:
+        """The configuration as TOML text (stored in recordings' metadata)."""
+        lines: list[str] = []
+        for section in dataclasses.fields(self):
+            lines.append(f"[{section.name}]")
+            for f in dataclasses.fields(getattr(self, section.name)):
+                value = getattr(getattr(self, section.name), f.name)
+                if isinstance(value, bool):
+                    text = "true" if value else "false"
+                elif isinstance(value, str):
+                    text = f'"{value}"'
+                else:
+                    text = repr(float(value))
+                lines.append(f"{f.name} = {text}")
+            lines.append("")
+        return "\n".join(lines)
+
+
+#: Command-line override flags → (section, key).
+OVERRIDE_FLAGS = {
+    "mount": ("imu", "mount"),
+    "mass": ("bike", "total_mass_kg"),
+    "bike_mass": ("bike", "bike_mass_kg"),
+    "ell": ("bike", "sensor_to_rear_axle_m"),
+    "assist_ratio": ("assist", "assist_ratio"),
+}
+
+
+def load_config(
+    path: str | Path | None = None, overrides: dict[str, dict[str, Any]] | None = None
+) -> Config:
+    """Defaults, then the TOML file, then ``overrides`` (``{section: {key: value}}``)."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} does not exist") from None
+        except OSError as exc:
+            raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    for section, values in (overrides or {}).items():
+        data.setdefault(section, {}).update(values)
+    return config_from_dict(data)
+
+
+def config_from_dict(data: dict[str, Any]) -> Config:
+    """Build and validate a :class:`Config` from nested dicts (TOML tables)."""
+    sections = {f.name: f.type for f in dataclasses.fields(Config)}
+    kwargs: dict[str, Any] = {}
+    defaults = Config()
+    for name, table in data.items():
+        if name not in sections:
+            raise ConfigError(
+                f"unknown config section [{name}]; known: {', '.join(f'[{s}]' for s in sections)}"
+            )
+        if not isinstance(table, dict):
+            raise ConfigError(f"config [{name}] must be a table of keys")
+        kwargs[name] = _section(name, type(getattr(defaults, name)), table)
+    config = dataclasses.replace(defaults, **kwargs)
+    validate(config)
+    return config
+
+
+def _section(name: str, cls: type, table: dict[str, Any]) -> Any:
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    values: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in known:
+            raise ConfigError(
+                f"unknown config key {name}.{key}; known keys in [{name}]: {', '.join(known)}"
+            )
+        default = getattr(cls(), key)
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"config key {name}.{key} must be true or false, not {value!r}")
+        elif isinstance(default, float):
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ConfigError(f"config key {name}.{key} must be a number, not {value!r}")
+            value = float(value)
+            if value != value or value in (float("inf"), float("-inf")):
+                raise ConfigError(f"config key {name}.{key} must be a finite number")
+        elif isinstance(default, str) and not isinstance(value, str):
+            raise ConfigError(f"config key {name}.{key} must be a string, not {value!r}")
+        values[key] = value
+    return cls(**values)
+
+
+def validate(config: Config) -> None:
+    """Reject physically impossible or unstable settings, naming the key."""
+    b, a, o = config.bike, config.assist, config.observer
+    if b.total_mass_kg <= 0:
+        raise ConfigError(f"bike.total_mass_kg must be positive, got {b.total_mass_kg:g}")
+    if b.bike_mass_kg <= 0:
+        raise ConfigError(f"bike.bike_mass_kg must be positive, got {b.bike_mass_kg:g}")
+    if b.bike_mass_kg >= b.total_mass_kg:
+        raise ConfigError(
+            f"bike.bike_mass_kg ({b.bike_mass_kg:g}) must be less than bike.total_mass_kg "
+            f"({b.total_mass_kg:g}), which is bike plus rider"
+        )
+    if not 0 <= b.sensor_to_rear_axle_m <= 3:
+        raise ConfigError(
+            f"bike.sensor_to_rear_axle_m must be between 0 and 3 m, got {b.sensor_to_rear_axle_m:g}"
+        )
+    limit = b.bike_mass_kg / b.total_mass_kg
+    if not 0 <= a.assist_ratio < limit:
+        raise ConfigError(
+            f"assist.assist_ratio = {a.assist_ratio:g} must be at least 0 and below "
+            f"bike_mass_kg / total_mass_kg = {limit:.3f}: a larger mass compensation makes the "
+            "rider-bike coupling unstable (paper appendix)"
+        )
+    if not 0 <= a.rolling_coeff < 1:
+        raise ConfigError(f"assist.rolling_coeff must be in [0, 1), got {a.rolling_coeff:g}")
+    if not 0 <= a.compensation_mass_fraction <= 1:
+        raise ConfigError(
+            "assist.compensation_mass_fraction must be in [0, 1], "
+            f"got {a.compensation_mass_fraction:g}"
+        )
+    if a.max_force_N <= 0:
+        raise ConfigError(f"assist.max_force_N must be positive, got {a.max_force_N:g}")
+    if a.min_speed_mps < 0:
+        raise ConfigError(f"assist.min_speed_mps must not be negative, got {a.min_speed_mps:g}")
+    if not 0 < o.alpha_rad_s <= 100:
+        raise ConfigError(f"observer.alpha_rad_s must be in (0, 100], got {o.alpha_rad_s:g}")
+    if not 0 < o.pole_radius_rad_s <= 100:
+        raise ConfigError(
+            f"observer.pole_radius_rad_s must be in (0, 100], got {o.pole_radius_rad_s:g}"
+        )
+    if not 0 < o.max_gap_s <= 10:
+        raise ConfigError(f"observer.max_gap_s must be in (0, 10] s, got {o.max_gap_s:g}")
+    try:
+        Mount.parse(config.imu.mount)
+    except MountError as exc:
+        raise ConfigError(f"imu.mount: {exc}") from None
