@@ -1,0 +1,47 @@
+"""Hypothesis strategies and helpers shared by the bridge tests."""
+
+from __future__ import annotations
+
+from hypothesis import strategies as st
+
+from firmware_bridge import messages as m
+from firmware_bridge.framing import encode_message
+
+u16 = st.integers(0, 0xFFFF)
+u32 = st.integers(0, 0xFFFFFFFF)
+i16 = st.integers(-32768, 32767)
+triple = st.tuples(i16, i16, i16)
+
+sensors = st.builds(
+    m.Sensor, u16, u32, triple, triple, u16, u16, i16,
+    st.sampled_from(list(m.AccelRange)), st.sampled_from(list(m.GyroRange)), st.integers(0, 15),
+)
+estimates = st.builds(m.Estimate, u16, u32, triple, i16, i16, i16, i16, i16)
+names = st.text(st.characters(codec="utf-8", exclude_characters="\0"), max_size=5).filter(
+    lambda s: len(s.encode()) <= 16
+)
+hellos = st.builds(
+    m.Hello, u16, u32, u16, st.integers(50, 1000), u16, u16, st.integers(0, 255), names
+)
+logs = st.builds(
+    m.Log, u16, u32, st.integers(0, 3),
+    st.text(st.characters(codec="utf-8"), max_size=60).filter(lambda s: len(s.encode()) <= 200),
+)
+any_message = st.one_of(sensors, estimates, hellos, logs)
+
+
+def numbered(messages: list[m.Message], *, start_seq: int = 0, start_t: int = 1000) -> list:
+    """The same messages with consecutive seq and increasing t_us, as a firmware sends them."""
+    out = []
+    for i, msg in enumerate(messages):
+        out.append(type(msg)(*((start_seq + i) & 0xFFFF, start_t + 1000 * i), *_rest(msg)))
+    return out
+
+
+def _rest(msg):
+    values = [getattr(msg, f) for f in msg.__slots__]
+    return values[2:]
+
+
+def wire(messages: list[m.Message]) -> bytes:
+    return b"".join(encode_message(x) for x in messages)
