@@ -13,6 +13,7 @@ at the next 0x00.
 from __future__ import annotations
 
 import binascii
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -201,6 +202,8 @@ class FrameBatch:
 
     ``*_time_us`` is the unwrapped firmware clock, ``*_segment`` the reboot
     segment, ``*_end`` the stream offset of the frame's 0x00 delimiter.
+    ``sensor_lost`` / ``sensor_bad`` attribute every lost and bad frame to the
+    next SENSOR sample, so link health can be binned on the sample clock.
     """
 
     sensor: np.ndarray = field(default_factory=lambda: np.zeros(0, SENSOR_DTYPE))
@@ -208,6 +211,8 @@ class FrameBatch:
     sensor_segment: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
     sensor_end: np.ndarray = field(default_factory=_i64)
     sensor_ordinal: np.ndarray = field(default_factory=_i64)
+    sensor_lost: np.ndarray = field(default_factory=_i64)  # frames lost just before this sample
+    sensor_bad: np.ndarray = field(default_factory=_i64)  # bad frames since the previous sample
     estimate: np.ndarray = field(default_factory=lambda: np.zeros(0, ESTIMATE_DTYPE))
     estimate_time_us: np.ndarray = field(default_factory=_i64)
     estimate_ordinal: np.ndarray = field(default_factory=_i64)
@@ -244,6 +249,8 @@ class FrameDecoder:
         self._ordinal = 0
         self._last_seq: int | None = None
         self._clock = FirmwareClock()
+        self._lost_carry = 0  # lost / bad frames not yet attributed to a SENSOR sample
+        self._bad_carry = 0
 
     @property
     def offset(self) -> int:
@@ -305,6 +312,7 @@ class FrameDecoder:
         self._pending += data
         if len(self._pending) > MAX_ENCODED:
             self.counters.bad_length += 1
+            self._bad_carry += 1
             self._ordinal += 1
             self._pending = bytearray()
             self._discarding = True
@@ -352,7 +360,33 @@ class FrameDecoder:
             else:
                 singles.append((ordinal, end, raw[:-2]))
 
-        return self._classify(pay_ord, pay_end, pay_rows, singles)
+        batch, not_bad, lost_at, lost_n = self._classify(pay_ord, pay_end, pay_rows, singles)
+        return self._attribute(batch, int(ordinals[0]) if n_seg else 0, n_seg, not_bad, lost_at,
+                               lost_n)
+
+    def _attribute(
+        self, batch: FrameBatch, first: int, n_seg: int, not_bad: np.ndarray,
+        lost_at: np.ndarray, lost_n: np.ndarray,
+    ) -> FrameBatch:
+        """Attribute lost and bad frames to the next SENSOR sample (carrying the remainder)."""
+        bad = np.ones(n_seg, np.int64)
+        bad[not_bad - first] = 0
+        lost = np.zeros(n_seg, np.int64)
+        lost[lost_at - first] = lost_n
+        cum_bad, cum_lost = np.cumsum(bad), np.cumsum(lost)
+        idx = batch.sensor_ordinal - first
+        if idx.size == 0:
+            self._bad_carry += int(cum_bad[-1]) if n_seg else 0
+            self._lost_carry += int(cum_lost[-1]) if n_seg else 0
+            return batch
+        at_bad, at_lost = cum_bad[idx], cum_lost[idx]
+        sensor_bad = np.diff(at_bad, prepend=0)
+        sensor_lost = np.diff(at_lost, prepend=0)
+        sensor_bad[0] += self._bad_carry
+        sensor_lost[0] += self._lost_carry
+        self._bad_carry = int(cum_bad[-1] - at_bad[-1])
+        self._lost_carry = int(cum_lost[-1] - at_lost[-1])
+        return dataclasses.replace(batch, sensor_lost=sensor_lost, sensor_bad=sensor_bad)
 
     def _classify(
         self,
@@ -360,14 +394,19 @@ class FrameDecoder:
         pay_end: list[np.ndarray],
         pay_rows: list[np.ndarray],
         singles: list[tuple[int, int, bytes]],
-    ) -> FrameBatch:
-        """Check headers and bodies, track sequence and clock, split by type."""
+    ) -> tuple[FrameBatch, np.ndarray, np.ndarray, np.ndarray]:
+        """Check headers and bodies, track sequence and clock, split by type.
+
+        Also returns the ordinals of frames that are not bad, and the ordinals
+        and sizes of sequence gaps (frames lost just before that frame).
+        """
+        nothing = (FrameBatch(), _i64(), _i64(), _i64())
         c = self.counters
         # Header fields of every CRC-valid payload, in stream order.
         heads = [(o, e, r[:, :8]) for o, e, r in zip(pay_ord, pay_end, pay_rows, strict=True)]
         ordinal = np.concatenate([o for o, _, _ in heads] + [np.array([s[0] for s in singles], np.int64)])
         if ordinal.size == 0:
-            return FrameBatch()
+            return nothing
         head = np.concatenate(
             [h for _, _, h in heads]
             + [np.frombuffer(b"".join(s[2][:8] for s in singles), np.uint8).reshape(-1, 8)]
@@ -396,7 +435,7 @@ class FrameDecoder:
             ordinal[tracked], head[tracked], size[tracked], group[tracked], row[tracked]
         )
         if ordinal.size == 0:
-            return FrameBatch()
+            return nothing
         mtype = head[:, 1]
         seq = head[:, 2].astype(np.int64) | (head[:, 3].astype(np.int64) << 8)
         t_us = head[:, 4:8].copy().view("<u4").reshape(-1)
@@ -404,7 +443,7 @@ class FrameDecoder:
         ticks = self._clock.unwrap(t_us)
         c.reboots = self._clock.reboots
         c.clock_wraps = self._clock.wraps
-        self._track_sequence(seq, ticks.new_segment)
+        gaps = self._track_sequence(seq, ticks.new_segment)
 
         # Body checks per type.
         expected = np.full(mtype.shape, -1, np.int64)
@@ -466,7 +505,12 @@ class FrameDecoder:
                 TimedMessage(int(ordinal[k]), int(ticks.time_us[k]), int(ticks.segment[k]), message)
             )
 
-        return FrameBatch(
+        not_bad = np.sort(np.concatenate([
+            ordinal[~known], ordinal[sel_s], ordinal[sel_e],
+            np.array([m.ordinal for m in others], np.int64),
+        ]))
+        has_gap = gaps > 0
+        batch = FrameBatch(
             sensor=sensor,
             sensor_time_us=ticks.time_us[sel_s],
             sensor_segment=ticks.segment[sel_s],
@@ -478,16 +522,20 @@ class FrameDecoder:
             others=tuple(others),
             reboot_times_us=tuple(ticks.time_us[ticks.new_segment].tolist()),
         )
+        return batch, not_bad, ordinal[has_gap], gaps[has_gap]
 
-    def _track_sequence(self, seq: np.ndarray, new_segment: np.ndarray) -> None:
+    def _track_sequence(self, seq: np.ndarray, new_segment: np.ndarray) -> np.ndarray:
+        """Count gaps and duplicates; return the frames lost just before each frame."""
         prev = np.empty_like(seq)
         prev[1:] = seq[:-1]
         prev[0] = seq[0] - 1 if self._last_seq is None else self._last_seq
         step = (seq - prev) % 65536
         step[new_segment] = 1  # a reboot restarts the sequence: nothing was lost
-        self.counters.lost_frames += int(np.sum(np.maximum(step - 1, 0)))
+        gaps = np.maximum(step - 1, 0)
+        self.counters.lost_frames += int(np.sum(gaps))
         self.counters.duplicate_frames += int(np.count_nonzero(step == 0))
         self._last_seq = int(seq[-1])
+        return gaps
 
 
 def _cobs_decode_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -75,6 +75,8 @@ class SensorSamples:
     fw_motor_force_N: np.ndarray  # assist force the firmware commanded
     status: np.ndarray  # uint8 Status bits
     host_ns: np.ndarray  # int64 host monotonic receive time, -1 when unknown
+    lost_before: np.ndarray  # int64 frames lost (sequence gap) just before this sample
+    bad_before: np.ndarray  # int64 bad frames received since the previous sample
 
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])
@@ -91,7 +93,7 @@ class SensorSamples:
         z = np.zeros(0)
         i = np.zeros(0, np.int64)
         return cls(i, np.zeros(0, np.int32), i, np.zeros((0, 3)), np.zeros((0, 3)), z, i, z,
-                   np.zeros(0, np.uint8), i)
+                   np.zeros(0, np.uint8), i, i, i)
 
     @classmethod
     def concat(cls, parts: list[SensorSamples]) -> SensorSamples:
@@ -127,6 +129,8 @@ def sensor_to_si(
     *,
     mount: Mount,
     host_ns: np.ndarray | None = None,
+    lost_before: np.ndarray | None = None,
+    bad_before: np.ndarray | None = None,
 ) -> SensorSamples:
     """Convert ``SENSOR_DTYPE`` records to SI units in the bike frame.
 
@@ -150,6 +154,8 @@ def sensor_to_si(
         fw_motor_force_N=records["motor_force"] * 0.1,
         status=records["status"].copy(),
         host_ns=np.full(n, -1, np.int64) if host_ns is None else np.asarray(host_ns, np.int64),
+        lost_before=np.zeros(n, np.int64) if lost_before is None else np.asarray(lost_before),
+        bad_before=np.zeros(n, np.int64) if bad_before is None else np.asarray(bad_before),
     )
 
 

@@ -77,7 +77,8 @@ class TelemetryStream:
             frame_host = host[np.searchsorted(ends, batch.sensor_end, side="right")]
         samples = sensor_to_si(
             batch.sensor, batch.sensor_time_us, batch.sensor_segment,
-            mount=self.mount, host_ns=frame_host,
+            mount=self.mount, host_ns=frame_host, lost_before=batch.sensor_lost,
+            bad_before=batch.sensor_bad,
         )
         estimates = estimate_to_si(batch.estimate, batch.estimate_time_us)
         hellos = tuple(m for m in batch.others if isinstance(m.message, msgs.Hello))

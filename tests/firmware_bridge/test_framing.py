@@ -178,6 +178,33 @@ def test_sequence_gaps_duplicates_and_reboot():
     assert dec.counters.reboots == 1
 
 
+@settings(max_examples=80, deadline=None)
+@given(st.lists(any_message, min_size=5, max_size=40), st.integers(0, 2**32 - 1), st.integers(1, 5),
+       st.integers(1, 200))
+def test_lost_and_bad_frames_are_attributed_to_the_next_sample(messages, seed, ops, chunk):
+    rng = np.random.default_rng(seed)
+    msgs = numbered(messages)
+    drop = rng.random(len(msgs)) < 0.2
+    stream = mutate(wire([x for x, d in zip(msgs, drop, strict=True) if not d]), rng, ops)
+    dec = FrameDecoder()
+    lost = bad = 0
+    for i in range(0, len(stream), chunk):
+        batch = dec.feed(stream[i : i + chunk])
+        lost += int(batch.sensor_lost.sum())
+        bad += int(batch.sensor_bad.sum())
+    assert lost + dec._lost_carry == dec.counters.lost_frames
+    assert bad + dec._bad_carry == dec.counters.bad_frames
+
+
+def test_attribution_lands_on_the_right_sample():
+    sensor = m.Sensor(0, 0, (1, 2, 3), (4, 5, 6), 7, 8, 9, m.AccelRange.G2, m.GyroRange.DPS245, 0)
+    msgs = numbered([sensor] * 6)
+    stream = wire(msgs[:2]) + b"garbage\0" + wire(msgs[2:3]) + wire(msgs[5:])
+    batch = FrameDecoder().feed(stream)
+    assert batch.sensor_bad.tolist() == [0, 0, 1, 0]
+    assert batch.sensor_lost.tolist() == [0, 0, 0, 2]
+
+
 def test_log_text_with_invalid_utf8_is_replaced_not_fatal():
     payload = m.encode(m.Log(1, 2, 2, "x"))[:-1] + b"\xff\xfeok"
     dec = FrameDecoder()
