@@ -6,6 +6,7 @@ import errno
 import os
 import random
 import socket
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -17,12 +18,14 @@ import serial
 
 from firmware_bridge import transport
 from firmware_bridge.errors import PortError
+from firmware_bridge.recording import RecordingWriter, open_source
 from firmware_bridge.stream import TelemetryStream
 from firmware_bridge.transport import (
     Backoff,
     ChunkQueue,
     LinkEvent,
     LinkEventKind,
+    LiveLink,
     RawChunk,
     SerialReader,
     open_port,
@@ -269,6 +272,47 @@ class StreamingServer:
         self.listener.close()
 
 
+def test_socket_outage_reconnects_and_recording_holds_both_parts(
+    tmp_path: Path, make_frames: Callable[..., list[bytes]], until: Callable[..., bool]
+) -> None:
+    frames = make_frames(1200, seed=4)
+    before, after = b"".join(frames[:600]), b"".join(frames[600:])
+    server = StreamingServer()
+    url = f"socket://127.0.0.1:{server.port}"
+    path = tmp_path / "outage.mcap"
+    with RecordingWriter(path, metadata={"port": url, "baud": "921600"}) as rec:
+        link = LiveLink(url, recorder=rec, backoff=FAST)
+        sender = threading.Thread(target=server.accept_and_send, args=(before,), kwargs={"seed": 5})
+        sender.start()
+        link.start()
+        sender.join()
+        # Everything sent before the peer went away must reach the recording, even
+        # the bytes still in flight when it closed.
+        server.go_away()
+        assert until(lambda: link.stats.outages == 1)
+        time.sleep(1.0)  # the server is away; the reader keeps retrying with backoff
+        server = StreamingServer(server.port)
+        sender = threading.Thread(target=server.accept_and_send, args=(after,), kwargs={"seed": 6})
+        sender.start()
+        sender.join()
+        assert until(lambda: link.stats.bytes_read == len(before) + len(after))
+        link.stop()
+        server.go_away()
+        decoded = b"".join(c.data for c in link.get_chunks(0))
+        stats = link.stats
+    assert decoded == before + after  # the decoder's queue got it all too (it kept up)
+    assert stats.outages == 1 and stats.outage_total_s > 0
+
+    source = open_source(path)
+    assert source.closed_cleanly
+    assert source.raw_bytes() == before + after
+    kinds = [e.kind for e in source.events()]
+    assert kinds == ["link_open", "link_down", "link_up", "link_close"]
+    up = next(e for e in source.events() if e.kind == "link_up")
+    assert up.fields["outages"] == 1 and up.fields["outage_s"] > 0 and up.fields["port"] == url
+    assert TelemetryStream().feed(source.raw_bytes()).samples.seq.tolist() == list(range(1200))
+
+
 def test_read_some_keeps_bytes_that_arrived_before_the_peer_closed() -> None:
     payload = random.Random(7).randbytes(50_000)
     server = StreamingServer()
@@ -301,3 +345,42 @@ def test_queue_drops_oldest_and_counts() -> None:
     assert [c.host_mono_ns for c in got] == [7, 8, 9]
     assert q.dropped_chunks == 7 and q.dropped_bytes == 210
     assert q.get(0.01) == []
+
+
+def test_stalled_consumer_loses_queue_items_but_not_the_recording(
+    pty_pair: PtyPair, tmp_path: Path, make_frames: Callable[..., list[bytes]], until: Callable[..., bool]
+) -> None:
+    stream = b"".join(make_frames(1000, seed=8))
+    path = tmp_path / "stall.mcap"
+    with RecordingWriter(path, metadata={}) as rec:
+        link = LiveLink(pty_pair.path, recorder=rec, queue_max_bytes=2000)
+        link.start()
+        try:
+            feed_in_random_pieces(pty_pair, stream, seed=9)
+            assert until(lambda: link.stats.bytes_read == len(stream))
+        finally:
+            link.stop()
+        kept = link.get_chunks(0)
+    kept_bytes = sum(len(c.data) for c in kept)
+    assert kept_bytes <= 2000 + 4096
+    assert link.queue.dropped_bytes + kept_bytes == len(stream)
+    assert link.queue.dropped_chunks > 0
+    assert stream.endswith(b"".join(c.data for c in kept))  # the newest survive
+    assert open_source(path).raw_bytes() == stream
+    assert link.recording_error is None
+
+
+def test_failing_recorder_does_not_stop_the_link(
+    pty_pair: PtyPair, tmp_path: Path, until: Callable[..., bool]
+) -> None:
+    rec = RecordingWriter(tmp_path / "closed.mcap", metadata={})
+    rec.close()  # every write now fails
+    link = LiveLink(pty_pair.path, recorder=rec)
+    link.start()
+    try:
+        pty_pair.write(b"\x00abc\x00")
+        assert until(lambda: link.stats.bytes_read == 5)
+    finally:
+        link.stop()
+    assert link.recording_error is not None and "closed" in link.recording_error
+    assert b"".join(c.data for c in link.get_chunks(0)) == b"\x00abc\x00"
