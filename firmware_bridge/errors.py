@@ -6,7 +6,7 @@ What is raised is a problem the caller must act on::
     BridgeError
     ├── MountError(BridgeError, ValueError)      bad IMU mount string
     ├── PortError(BridgeError, OSError)          port missing, busy, not permitted
-    └── RecordingError(BridgeError, ValueError)  file is not a recording or capture
+    └── RecordingError(BridgeError, ValueError)  a recording cannot be read or written
 
 Messages say what was wrong and what to do; the CLI prints them as one line
 and exits with code 2.
@@ -28,4 +28,4 @@ class PortError(BridgeError, OSError):
 
 
 class RecordingError(BridgeError, ValueError):
-    """A file cannot be read as a recording or raw capture."""
+    """A file cannot be read as a recording or raw capture, or a recording cannot be written."""

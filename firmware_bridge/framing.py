@@ -48,6 +48,9 @@ def crc16(data: bytes) -> int:
 
 def crc16_rows(rows: np.ndarray) -> np.ndarray:
     """CRC-16/CCITT-FALSE of every row of a ``(n, m)`` uint8 array."""
+    if rows.shape[0] < 64:  # a live read of a few frames: the C routine per row is cheaper
+        return np.fromiter((binascii.crc_hqx(r.tobytes(), CRC_INIT) for r in rows), np.uint16,
+                           rows.shape[0])
     crc = np.full(rows.shape[0], CRC_INIT, np.uint16)
     for j in range(rows.shape[1]):
         crc = (crc << 8) ^ _CRC_TABLE[(crc >> 8) ^ rows[:, j]]
@@ -234,8 +237,11 @@ class FrameBatch:
         return [m for _, m in items]
 
 
-_LOW_RATE_TYPES = (MessageType.HELLO, MessageType.LOG)
-_KNOWN_TYPES = np.array([int(t) for t in MessageType], np.uint8)
+_LOW_RATE_TYPES = (int(MessageType.HELLO), int(MessageType.LOG))
+_KNOWN_TYPES = tuple(int(t) for t in MessageType)
+# plain ints: comparing numpy arrays with IntEnum members goes through enum machinery
+_PAYLOAD_SIZE = {int(t): n for t, n in msgs.PAYLOAD_SIZE.items()}
+_LOG = int(MessageType.LOG)
 
 
 class FrameDecoder:
@@ -447,22 +453,22 @@ class FrameDecoder:
 
         # Body checks per type.
         expected = np.full(mtype.shape, -1, np.int64)
-        for t, n in msgs.PAYLOAD_SIZE.items():
+        for t, n in _PAYLOAD_SIZE.items():
             expected[mtype == t] = n
-        is_log = mtype == MessageType.LOG
+        is_log = mtype == _LOG
         length_ok = np.where(
             is_log,
             (size >= msgs.LOG_MIN_PAYLOAD) & (size <= msgs.LOG_MAX_PAYLOAD),
             (expected < 0) | (size == expected),
         )
-        known = np.isin(mtype, _KNOWN_TYPES)
+        known = _is_one_of(mtype, _KNOWN_TYPES)
         c.unknown_type += int(np.count_nonzero(~known))
         c.bad_length += int(np.count_nonzero(known & ~length_ok))
         good = known & length_ok
 
         def rows_of(kind: MessageType) -> tuple[np.ndarray, np.ndarray]:
-            sel = np.flatnonzero(good & (mtype == kind))
-            width = msgs.PAYLOAD_SIZE[kind]
+            sel = np.flatnonzero(good & (mtype == int(kind)))
+            width = _PAYLOAD_SIZE[int(kind)]
             out = np.empty((sel.size, width), np.uint8)
             for g in np.unique(group[sel]).tolist():
                 part = sel[group[sel] == g]
@@ -493,7 +499,7 @@ class FrameDecoder:
         c.estimate += estimate.size
 
         others: list[TimedMessage] = []
-        for k in np.flatnonzero(good & np.isin(mtype, _LOW_RATE_TYPES)).tolist():
+        for k in np.flatnonzero(good & _is_one_of(mtype, _LOW_RATE_TYPES)).tolist():
             g, r = int(group[k]), int(row[k])
             payload = pay_rows[g][r].tobytes() if g >= 0 else singles[r][2]
             message = msgs.decode(payload)
@@ -536,6 +542,14 @@ class FrameDecoder:
         self.counters.duplicate_frames += int(np.count_nonzero(step == 0))
         self._last_seq = int(seq[-1])
         return gaps
+
+
+def _is_one_of(values: np.ndarray, choices: tuple[int, ...] | np.ndarray) -> np.ndarray:
+    """``np.isin`` for a handful of choices, without its fixed cost on small arrays."""
+    out = np.zeros(values.shape, bool)
+    for choice in choices:
+        out |= values == choice
+    return out
 
 
 def _cobs_decode_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
