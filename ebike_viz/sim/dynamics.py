@@ -17,6 +17,8 @@ The same loop integrates the rider's other states, all causal:
 * sway amplitude A: critically damped 2nd-order lag of the effort F̄;
 * crank rate ϑ̇: first-order lag towards the cadence (0 when not pedalling).
 
+From standstill the rider pushes off with at least ``start_force_N`` until 1 m/s.
+
 Every second derivative is held over the sample step (so v, θ̇_L, Ȧ and ϑ̇
 are piecewise linear and s, θ_L, A, ϑ piecewise quadratic): the distance the
 encoder sees and the acceleration and rates the IMU sees are consistent.
@@ -42,6 +44,7 @@ TABLE_STEP_M = 0.05
 LEAN_DAMPING = 0.8
 SWAY_RATE_RADPS = 2.0  # sway amplitude follows the effort within about a second
 CRANK_LAG_S = 0.3
+PUSH_OFF_SPEED_MPS = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,7 +58,7 @@ class RideState:
     lean_rate: float = 0.0
     sway: float = 0.0  # A, sway amplitude rad
     sway_rate: float = 0.0
-    crank: float = 0.0  # ϑ
+    crank: float = math.pi / 4  # ϑ; a rider starts with the pedal forward
     crank_rate: float = 0.0
 
 
@@ -139,6 +142,7 @@ def integrate(
     kp, ki = rider.kp_per_s * m, rider.ki_per_s2 * m
     f_max, p_max = rider.max_force_N, rider.max_power_W
     band, brake_max = rider.coast_band_N, rider.max_brake_mps2 * m
+    push, push_speed = rider.start_force_N, PUSH_OFF_SPEED_MPS
     ripple = rider.ripple
     crank_full = 2.0 * math.pi * rider.cadence_rpm / 60.0
     gear_v = rider.gear_speed_mps
@@ -165,6 +169,8 @@ def integrate(
         if vt[k] <= 0.0 and v <= 0.0:
             integral = 0.0  # standing: the rider lets go of the effort
         want = kp * error + ki * integral
+        if vt[k] > 0.0 and v < push_speed and want < push:
+            want = push  # push off from standstill with a firm stroke
         pedal_mean = brake = 0.0
         if want > 0.0:
             limit = min(f_max, p_max / max(v, 0.5))

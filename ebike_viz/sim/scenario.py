@@ -36,6 +36,7 @@ class RiderModel:
     ki_per_s2: float = 0.15  # force per kg per m of integrated speed error
     max_force_N: float = 300.0  # strongest push at the wheel
     max_power_W: float = 450.0  # pedal force ≤ max_power / speed
+    start_force_N: float = 100.0  # the push-off from standstill (below 1 m/s)
     coast_band_N: float = 15.0  # wanted force in (−band, 0]: coast; below: brake
     max_brake_mps2: float = 3.5  # strongest braking deceleration
     sway_deg: float = 1.5  # roll sway amplitude at cadence frequency at sway_force_N
@@ -289,6 +290,7 @@ def _check_models(rider: RiderModel, vehicle: VehicleModel, sensors: SensorModel
     need(rider.kp_per_s >= 0 and rider.ki_per_s2 >= 0, "rider gains must not be negative")
     need(rider.max_force_N > 0 and rider.max_power_W > 0, "rider force and power limits must be positive")
     need(rider.coast_band_N >= 0, "rider.coast_band_N must not be negative")
+    need(rider.start_force_N >= 0, "rider.start_force_N must not be negative")
     need(rider.max_brake_mps2 > 0, "rider.max_brake_mps2 must be positive")
     need(0 <= rider.sway_deg <= 15, "rider.sway_deg must be in [0, 15]")
     need(rider.sway_force_N > 0, "rider.sway_force_N must be positive")
