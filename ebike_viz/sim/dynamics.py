@@ -31,6 +31,7 @@ and runs on plain floats.  docs/simulator.md, "Longitudinal dynamics".
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import astuple, dataclass
 
 import numpy as np
@@ -155,7 +156,7 @@ def integrate(
     sway_gain = math.radians(rider.sway_deg) / rider.sway_force_N
     sway_cap = 2.0 * math.radians(rider.sway_deg)
 
-    cols = [[0.0] * n for _ in range(17)]
+    cols = [array("d", bytes(8 * n)) for _ in range(17)]  # zeros; numpy views them for free
     (o_s, o_v, o_i, o_l, o_lr, o_w, o_wr, o_c, o_cr, o_a, o_la, o_wa, o_ca,
      o_fp, o_fbar, o_fb, o_res) = cols
     s, v, integral, lean, lean_rate, sway, sway_rate, crank, crank_rate = astuple(
@@ -173,7 +174,8 @@ def integrate(
             want = push  # push off from standstill with a firm stroke
         pedal_mean = brake = 0.0
         if want > 0.0:
-            limit = min(f_max, p_max / max(v, 0.5))
+            limit = p_max / (v if v > 0.5 else 0.5)
+            limit = limit if limit < f_max else f_max
             if want > limit:
                 pedal_mean = limit
                 if error > 0.0:  # anti-windup: stop integrating against the limit
@@ -181,7 +183,7 @@ def integrate(
             else:
                 pedal_mean = want
         elif want < -band and v > 0.0:
-            brake = max(want, -brake_max)
+            brake = want if want > -brake_max else -brake_max
         if pedal_mean > 0.0:
             ratio = v / gear_v
             cadence = crank_full * (0.35 if ratio < 0.35 else (ratio if ratio < 1.0 else 1.0))
@@ -218,7 +220,7 @@ def integrate(
         sway_rate += sway_acc * h
         crank += (crank_rate + 0.5 * crank_acc * h) * h
         crank_rate += crank_acc * h
-    arrays = [np.array(c) for c in cols]
+    arrays = [np.frombuffer(c, np.float64) for c in cols]
     end = RideState(s, v, integral, lean, lean_rate, sway, sway_rate, crank, crank_rate)
     return Longitudinal(*arrays, np.asarray(motor_N, float).copy(), end)
 

@@ -187,7 +187,8 @@ class _Bench:
         self.mass = veh.mass_kg if veh.mass_kg is not None else config.bike.total_mass_kg
         ell = veh.imu_forward_m if veh.imu_forward_m is not None else config.bike.sensor_to_rear_axle_m
         self.lever = (ell, 0.0, veh.imu_height_m)
-        reach = (float(np.max(self.target)) + 25.0) * duration + 50.0
+        # as far as the bike can get: the rider brakes back to the target, so a margin will do
+        reach = (1.5 * float(np.max(self.target)) + 3.0) * duration + 100.0
         self.tables = dynamics.RoadTables.of(scenario.route, reach)
         self.noise = sensors.draw_imu_noise(n, rate, scenario.sensors, np.random.default_rng(seed),
                                             reach_m=reach)

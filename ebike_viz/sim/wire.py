@@ -51,6 +51,19 @@ class WireStream:
         return int(np.count_nonzero(self.kind == kind))
 
 
+#: Rows framed per call: keeps encode_payload_rows' temporaries in cache (4x faster for an hour).
+_FRAME_BLOCK = 32768
+
+
+def frame_rows(payloads: np.ndarray) -> np.ndarray:
+    """:func:`encode_payload_rows` over ``(n, m)`` payload rows, in cache-sized blocks."""
+    n, m = payloads.shape
+    out = np.empty((n, m + 4), np.uint8)
+    for i in range(0, n, _FRAME_BLOCK):
+        out[i : i + _FRAME_BLOCK] = encode_payload_rows(payloads[i : i + _FRAME_BLOCK])
+    return out
+
+
 def ride_stream(ride: SimulatedRide) -> WireStream:
     """Frame every boot segment of ``ride`` and join them."""
     parts = [_segment_stream(ride, seg) for seg in range(len(ride.timeline.boot_us))]
@@ -123,13 +136,13 @@ def _segment_stream(ride: SimulatedRide, seg: int) -> WireStream:
 
     sensor = ride.sensor[idx].copy()
     sensor["seq"] = seq_sensor & 0xFFFF
-    sensor_frames = encode_payload_rows(sensor.view(np.uint8).reshape(n, -1))
+    sensor_frames = frame_rows(sensor.view(np.uint8).reshape(n, -1))
     pieces_len = np.empty(total, np.int64)
     pieces_len[n_extra : n_extra + n] = sensor_frames.shape[1]
     if sends_estimate:
         est = ride.estimate[idx].copy()
         est["seq"] = seq_est & 0xFFFF
-        est_frames = encode_payload_rows(est.view(np.uint8).reshape(n, -1))
+        est_frames = frame_rows(est.view(np.uint8).reshape(n, -1))
         pieces_len[n_extra + n :] = est_frames.shape[1]
     extra_frames = []
     flags = int(HelloFlags.SENDS_ESTIMATE) if sends_estimate else 0
@@ -147,17 +160,16 @@ def _segment_stream(ride: SimulatedRide, seg: int) -> WireStream:
 
     lengths_in_order = pieces_len[order]
     end_in_order = np.cumsum(lengths_in_order)
-    start = np.empty(total, np.int64)
-    start[order] = end_in_order - lengths_in_order
-    buf = np.empty(int(end_in_order[-1]) if total else 0, np.uint8)
-    if n:
-        width = sensor_frames.shape[1]
-        buf[start[n_extra : n_extra + n, None] + np.arange(width)] = sensor_frames
-        if sends_estimate:
-            width = est_frames.shape[1]
-            buf[start[n_extra + n :, None] + np.arange(width)] = est_frames
-    for i, frame in enumerate(extra_frames):
-        buf[start[i] : start[i] + len(frame)] = np.frombuffer(frame, np.uint8)
+    # bytes in order: runs of SENSOR(+ESTIMATE) rows between the low-rate frames
+    bulk = np.hstack([sensor_frames, est_frames]) if sends_estimate else sensor_frames
+    pieces, prev = [], 0
+    for (pos, *_), frame in zip(extras, extra_frames, strict=True):
+        if pos > prev:
+            pieces.append(bulk[prev:pos].tobytes())
+            prev = pos
+        pieces.append(frame)
+    pieces.append(bulk[prev:].tobytes())
+    data = b"".join(pieces)
 
     phys_s = (boot_phys_us + np.array([e[1] for e in extras], np.int64)) * 1e-6
     times = np.concatenate([phys_s, tl.sample_us[idx] * 1e-6,
@@ -169,5 +181,5 @@ def _segment_stream(ride: SimulatedRide, seg: int) -> WireStream:
     ])
     samples = np.concatenate([np.full(n_extra, -1, np.int64), idx,
                               idx if sends_estimate else np.zeros(0, np.int64)])
-    return WireStream(buf.tobytes(), end_in_order, times[order], kinds[order], samples[order],
+    return WireStream(data, end_in_order, times[order], kinds[order], samples[order],
                       np.full(total, seg, np.int32))
