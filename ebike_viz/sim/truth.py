@@ -21,12 +21,15 @@ distance_m             along the road
 east_m, north_m, up_m  contact point position from the start
 =====================  ==================================================================
 
-Rows are the samples the firmware took (none while it reboots).
+Rows are the samples the firmware took (none while it reboots).  A name
+ending in ``.gz`` is written and read gzip-compressed.
 """
 
 from __future__ import annotations
 
 import csv
+import gzip
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,7 +83,7 @@ def write_truth_csv(path: str | Path, ride: SimulatedRide) -> Path:
     table = np.column_stack([cols[c] for c in names])
     fmt = [_FORMATS.get(c, "%.4f") for c in names]
     try:
-        with open(path, "w", encoding="utf-8", newline="") as f:
+        with _open(path, "w") as f:
             f.write(",".join(names) + "\n")
             np.savetxt(f, table, fmt=fmt, delimiter=",")
     except OSError as exc:
@@ -106,7 +109,7 @@ def read_truth_csv(path: str | Path) -> Truth:
     """Read a truth CSV; :class:`SimulationError` naming what is wrong with it."""
     path = Path(path)
     try:
-        with open(path, encoding="utf-8", newline="") as f:
+        with _open(path, "r") as f:
             header = next(csv.reader([f.readline()]), [])
             header = [h.strip() for h in header]
             missing = [c for c in REQUIRED if c not in header]
@@ -121,10 +124,19 @@ def read_truth_csv(path: str | Path) -> Truth:
                 raise SimulationError(f"truth file {path} has a row that is not numbers: {exc}") from None
     except FileNotFoundError:
         raise SimulationError(f"truth file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, EOFError) as exc:
         raise SimulationError(f"cannot read truth file {path}: {exc}") from None
     if table.shape[0] == 0:
         raise SimulationError(f"truth file {path} has no rows")
     if table.shape[1] != len(header):
         raise SimulationError(f"truth file {path}: rows have {table.shape[1]} values, the header {len(header)}")
     return Truth(path, {name: table[:, i] for i, name in enumerate(header)})
+
+
+def _open(path: Path, mode: str) -> io.TextIOBase:
+    """A text file, gzip-compressed when the name ends in ``.gz`` (closed by the caller)."""
+    if path.suffix == ".gz":
+        # mtime=0 in the header: the same ride gives the same bytes
+        raw = gzip.GzipFile(path, mode + "b", mtime=0)
+        return io.TextIOWrapper(raw, encoding="utf-8", newline="")
+    return open(path, mode, encoding="utf-8", newline="")
