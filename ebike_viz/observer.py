@@ -167,6 +167,9 @@ class Estimates:
     def __len__(self) -> int:
         return int(self.state.shape[0])
 
+    def select(self, index: np.ndarray | slice) -> Estimates:
+        return Estimates(*(getattr(self, f.name)[index] for f in fields(self)))
+
 
 @dataclass(slots=True)
 class _Held:

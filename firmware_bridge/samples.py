@@ -99,6 +99,8 @@ class SensorSamples:
     def concat(cls, parts: list[SensorSamples]) -> SensorSamples:
         if not parts:
             return cls.empty()
+        if len(parts) == 1:
+            return parts[0]
         return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
 
 
@@ -117,8 +119,13 @@ class EstimateSamples:
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])
 
+    def select(self, index: np.ndarray | slice) -> EstimateSamples:
+        return EstimateSamples(*(getattr(self, f.name)[index] for f in fields(self)))
+
     @classmethod
     def concat(cls, parts: list[EstimateSamples]) -> EstimateSamples:
+        if len(parts) == 1:
+            return parts[0]
         return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
 
 

@@ -1,0 +1,69 @@
+"""Entity paths and the default Rerun layout a newcomer sees at first open.
+
+Every path the app logs is defined here (documented in the README); the
+sink and the blueprint both import them, so a rename cannot split them.
+"""
+
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+APP_ID = "ebike_viz"
+FIRMWARE_TIME = "firmware_time"  # firmware clock, unwrapped, 0 at the first SENSOR sample
+HOST_TIME = "host_time"  # live only: host wall clock when the bytes arrived
+
+ATTITUDE_SHADOW = "/attitude/shadow"  # [roll, pitch] deg, Python shadow observer
+ATTITUDE_FIRMWARE = "/attitude/firmware"  # [roll, pitch] deg, the firmware's ESTIMATE frames
+YAW_RATE = "/yaw_rate/shadow"  # [yaw rate] deg/s, eq. (16)
+ACCEL = "/motion/accel"  # [a eq. 17] m/s²
+ACCEL_FIRMWARE = "/motion/accel_firmware"  # [a from ESTIMATE] m/s²
+SPEED = "/motion/speed"  # [estimated v, wheel speed] m/s
+ASSIST_SHADOW = "/assist/shadow"  # [total, mass, gravity, friction] N
+ASSIST_FIRMWARE = "/assist/firmware"  # [commanded] N, from the SENSOR frames
+ASSIST_DIFFERENCE = "/assist/difference"  # [shadow − firmware] N
+IMU_ACCEL = "/imu/accel"  # [forward, left, up] m/s², specific force, bike frame
+IMU_GYRO = "/imu/gyro"  # [forward, left, up] deg/s, bike frame
+LINK_RATE = "/link/rate"  # [samples/s]
+LINK_ERRORS = "/link/errors"  # [lost frames/s, bad frames/s]
+LINK_UP = "/link/up"  # [1 up, 0 down]
+LOG_FIRMWARE = "/log/firmware"  # LOG frames
+LOG_LINK = "/log/link"  # link and recording events
+WORLD = "/world"
+BIKE = "/world/bike"  # Transform3D: dead-reckoned position, heading from yaw rate, roll, pitch
+BIKE_SHAPE = "/world/bike/shape"  # static line drawing of a bike
+PATH_3D = "/world/path"  # /world/path/<n>: pieces of the path, coloured by road grade
+MAP = "/map"
+MAP_PATH = "/map/path"  # /map/path/<n>: top-down path coloured by assist force
+MAP_BIKE = "/map/bike"  # current position
+
+
+def default_blueprint() -> rrb.Blueprint:
+    legend = rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=True)
+    plots = rrb.Grid(
+        rrb.TimeSeriesView(name="Attitude (deg)", origin="/attitude", plot_legend=legend),
+        rrb.TimeSeriesView(name="Yaw rate (deg/s)", origin="/yaw_rate", plot_legend=legend),
+        rrb.TimeSeriesView(name="Acceleration (m/s²) and speed (m/s)", origin="/motion",
+                           plot_legend=legend),
+        rrb.TimeSeriesView(name="Assist force (N)", origin="/assist", plot_legend=legend),
+        rrb.TimeSeriesView(name="Raw accelerometer (m/s², bike frame)", origin=IMU_ACCEL,
+                           plot_legend=legend),
+        rrb.TimeSeriesView(name="Raw gyro (deg/s, bike frame)", origin=IMU_GYRO,
+                           plot_legend=legend),
+        rrb.TimeSeriesView(name="Link health", origin="/link", plot_legend=legend),
+        rrb.TextLogView(name="Firmware log and link events", origin="/log"),
+        grid_columns=2,
+        name="Signals",
+    )
+    spatial = rrb.Vertical(
+        rrb.Spatial3DView(name="Bike (dead-reckoned, road grade)", origin=WORLD),
+        rrb.Spatial2DView(name="Path from above, coloured by assist force", origin=MAP),
+        row_shares=[3, 2],
+        name="Where",
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(plots, spatial, column_shares=[3, 2]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="expanded", timeline=FIRMWARE_TIME),
+        auto_views=False,
+    )

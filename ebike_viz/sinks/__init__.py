@@ -1,0 +1,1 @@
+"""Where a ride goes: the Rerun viewer or an .rrd file, and a CSV table."""

@@ -1,0 +1,557 @@
+"""Rerun output: an .rrd file and/or a viewer, fed in columns.
+
+Each :class:`RideBlock` becomes a short list of ``send_columns`` calls (a
+few entities with several series each, see :mod:`ebike_viz.blueprint`), never
+one ``rr.log`` per sample.  Every output (file, viewer) has its own
+RecordingStream and worker thread, so the pipeline thread only queues:
+
+* the file output queues without dropping (a replay waits for its disk);
+* the viewer output drops what does not fit in its queue and says so once:
+  a slow, closed or absent viewer never stalls decoding, estimation, the
+  recording or the file output.  An unreachable viewer is detected before
+  connecting (the SDK would otherwise wait 5 s and then buffer without bound).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import queue
+import shutil
+import socket
+import subprocess
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlparse
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from ebike_viz import blueprint as bp
+from ebike_viz.ride import RideBlock
+
+log = logging.getLogger(__name__)
+
+DEFAULT_VIEWER_PORT = 9876
+#: Transforms and path points per second of ride (the plots keep every sample).
+POSE_RATE_HZ = 25.0
+PATH_RATE_HZ = 10.0
+#: Path points per /world/path/<n> and /map/path/<n> entity.
+PATH_PIECE_POINTS = 600
+#: Viewer queue: pipeline blocks waiting for a slow viewer before they are dropped.
+VIEWER_QUEUE_BLOCKS = 200
+FILE_QUEUE_BLOCKS = 8
+
+#: ("columns", entity, indexes, columns) | ("static", entity, None, archetype)
+#: | ("at", entity, np.timedelta64 firmware time, archetype)
+Command = tuple[str, str, Any, Any]
+
+_LEVELS = {0: rr.TextLogLevel.DEBUG, 1: rr.TextLogLevel.INFO, 2: rr.TextLogLevel.WARN,
+           3: rr.TextLogLevel.ERROR}
+
+
+@dataclass(frozen=True, slots=True)
+class ViewerTarget:
+    """Where the viewer is: ``url`` of a running one, or ``spawn`` a local one."""
+
+    url: str | None = None
+    spawn: bool = False
+    port: int = DEFAULT_VIEWER_PORT
+
+
+def viewer_url(port: int, host: str = "127.0.0.1") -> str:
+    return f"rerun+http://{host}:{port}/proxy"
+
+
+def _reachable(url: str, timeout_s: float = 1.0) -> str | None:
+    """None if something listens at the viewer URL, else why not (one phrase)."""
+    parsed = urlparse(url.replace("rerun+", "", 1))
+    host, port = parsed.hostname or "127.0.0.1", parsed.port or DEFAULT_VIEWER_PORT
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+        return None
+    except OSError as exc:
+        return exc.strerror or str(exc)
+
+
+def rerun_executable() -> str | None:
+    """The Rerun viewer binary shipped with rerun-sdk, else one on PATH."""
+    try:
+        import rerun_cli
+
+        path = Path(rerun_cli.__file__).with_name("rerun")
+        if path.exists():
+            return str(path)
+    except ImportError:
+        pass
+    return shutil.which("rerun")
+
+
+def spawn_viewer(port: int, *, timeout_s: float = 8.0) -> tuple[subprocess.Popen | None, str]:
+    """Start a local viewer listening on 127.0.0.1:port; ``(process, problem)``."""
+    if _reachable(viewer_url(port), 0.3) is None:
+        return None, ""  # one is already running there: use it
+    exe = rerun_executable()
+    if exe is None:
+        return None, "the Rerun viewer program was not found (pip install rerun-sdk)"
+    proc = subprocess.Popen(
+        [exe, "--port", str(port), "--bind", "127.0.0.1", "--memory-limit", "25%",
+         "--expect-data-soon"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            err = (proc.stderr.read() or b"").decode(errors="replace").strip().splitlines()
+            why = next((line for line in reversed(err) if line.strip()), "")
+            hint = " (no display?)" if not os.environ.get("DISPLAY") and os.name == "posix" else ""
+            return None, f"the Rerun viewer exited at start{hint}: {why[-160:]}".rstrip(": ")
+        if _reachable(viewer_url(port), 0.2) is None:
+            return proc, ""
+        time.sleep(0.1)
+    proc.terminate()
+    return None, f"the Rerun viewer did not start listening on port {port} within {timeout_s:.0f} s"
+
+
+class _Output:
+    """One RecordingStream fed by a worker thread from a bounded queue."""
+
+    def __init__(self, name: str, start: Callable[[rr.RecordingStream], None], *,
+                 drop: bool, max_blocks: int, say: Callable[[str], None],
+                 recording_id: str) -> None:
+        self.name = name
+        self.rec = rr.RecordingStream(bp.APP_ID, recording_id=recording_id)
+        self._start = start
+        self._drop = drop
+        self._say = say
+        self._queue: queue.Queue[list[Command] | None] = queue.Queue(max_blocks)
+        self.dropped = 0
+        self.sent = 0
+        self.error: str | None = None
+        self._thread = threading.Thread(target=self._run, name=f"rerun-{name}", daemon=True)
+        self._thread.start()
+
+    def submit(self, commands: list[Command]) -> None:
+        if self.error is not None:
+            return
+        if not self._drop:
+            self._queue.put(commands)
+            return
+        try:
+            self._queue.put_nowait(commands)
+        except queue.Full:
+            if self.dropped == 0:
+                self._say(f"the {self.name} is not keeping up: dropping its updates "
+                          "(decoding, recording and files go on)")
+            self.dropped += 1
+
+    def close(self, timeout_s: float) -> None:
+        with contextlib.suppress(queue.Full):
+            self._queue.put(None, timeout=timeout_s)
+        self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        try:
+            self.rec.set_log_time_enabled(False)  # the firmware and host clocks are the timelines
+            self._start(self.rec)
+            while (commands := self._queue.get()) is not None:
+                for kind, entity, a, b in commands:
+                    if kind == "columns":
+                        self.rec.send_columns(entity, indexes=a, columns=b)
+                    elif kind == "static":
+                        self.rec.log(entity, b, static=True)
+                    else:  # "at": one archetype at one firmware time
+                        self.rec.set_time(bp.FIRMWARE_TIME, duration=a)
+                        self.rec.log(entity, b)
+                        self.rec.reset_time()
+                self.sent += 1
+            self._finish()
+        except Exception as exc:  # the SDK raising must not take the app with it
+            self.error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            self._say(f"the {self.name} failed: {self.error}")
+            self._drain()
+
+    def _finish(self) -> None:
+        try:
+            self.rec.flush(timeout_sec=3.0)
+        except Exception as exc:
+            self._say(f"the {self.name} did not receive everything: {str(exc).splitlines()[0]}")
+        self.rec.disconnect()
+
+    def _drain(self) -> None:
+        while self._queue.get() is not None:
+            pass
+
+
+@dataclass
+class _Track:
+    """Dead reckoning and decimation state carried across blocks."""
+
+    heading: float = 0.0
+    pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    last_ns: int | None = None
+    next_pose_ns: int | None = None
+    next_path_ns: int | None = None
+    piece: int = 0
+    piece_xyz: list[np.ndarray] = field(default_factory=list)
+    piece_grade: list[float] = field(default_factory=list)
+    piece_force: list[float] = field(default_factory=list)
+    piece_t: list[int] = field(default_factory=list)
+
+
+class RerunSink:
+    """The ride in Rerun: ``save`` an .rrd file, and/or stream to a ``viewer``."""
+
+    name = "Rerun output"
+
+    def __init__(self, *, save: str | Path | None = None, viewer: ViewerTarget | None = None,
+                 live: bool = False, say: Callable[[str], None] | None = None) -> None:
+        self.live = live
+        self._say = say or (lambda text: log.warning("%s", text))
+        self.outputs: list[_Output] = []
+        self.viewer_process: subprocess.Popen | None = None
+        self._static_sent = False
+        self._track = _Track()
+        self._link_second: int | None = None
+        self._link_acc = np.zeros(3)  # samples, lost, bad in the current second
+        self._last_sample_ns: int | None = None
+        self._last_host: np.datetime64 | None = None
+        self._t0_ns = 0
+        recording_id = str(uuid.uuid4())
+        blueprint = bp.default_blueprint()
+        if save is not None:
+            path = Path(save)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(path, "wb"):  # fail here, with the path in the message, not in a thread
+                pass
+            self.save_path = path
+            self.outputs.append(_Output(
+                f"Rerun file {path}", lambda rec: rec.save(str(path), default_blueprint=blueprint),
+                drop=False, max_blocks=FILE_QUEUE_BLOCKS, say=self._say,
+                recording_id=recording_id))
+        if viewer is not None:
+            self._add_viewer(viewer, blueprint, recording_id)
+
+    def _add_viewer(self, viewer: ViewerTarget, blueprint: rrb.Blueprint, recording_id: str
+                    ) -> None:
+        if viewer.spawn:
+            proc, problem = spawn_viewer(viewer.port)
+            if problem:
+                self._say(f"{problem}; going on without a viewer (use --save FILE.rrd and open it "
+                          "later with `rerun FILE.rrd`, or --connect URL)")
+                return
+            self.viewer_process = proc
+            url = viewer_url(viewer.port)
+        else:
+            url = viewer.url or viewer_url(viewer.port)
+            problem = _reachable(url)
+            if problem:
+                self._say(f"no Rerun viewer at {url} ({problem}); going on without it "
+                          "(start one with `rerun`, or use --save FILE.rrd)")
+                return
+        self.outputs.append(_Output(
+            f"viewer at {url}", lambda rec: rec.connect_grpc(url, default_blueprint=blueprint),
+            drop=True, max_blocks=VIEWER_QUEUE_BLOCKS, say=self._say, recording_id=recording_id))
+
+    # -- the sink -------------------------------------------------------------------------------
+
+    def write(self, block: RideBlock) -> None:
+        if not self.outputs:
+            return
+        commands: list[Command] = []
+        if not self._static_sent:
+            commands += self._static()
+            self._static_sent = True
+        commands += self._commands(block)
+        if commands:
+            for out in self.outputs:
+                out.submit(commands)
+
+    def close(self) -> None:
+        tail = self._link_flush(final=True) + self._path_flush(force=True)
+        for out in self.outputs:
+            if tail:
+                out.submit(tail)
+            out.close(timeout_s=30.0)
+
+    @property
+    def dropped_blocks(self) -> int:
+        return sum(o.dropped for o in self.outputs)
+
+    # -- conversion ----------------------------------------------------------------------------
+
+    def _static(self) -> list[Command]:
+        def lines(entity: str, names: list[str], colors: list[tuple[int, int, int]]) -> Command:
+            return ("static", entity, None, rr.SeriesLines(names=names, colors=colors))
+
+        red, blue, green, orange, grey = (220, 60, 60), (60, 110, 230), (40, 170, 80), \
+            (240, 150, 20), (150, 150, 150)
+        return [
+            lines(bp.ATTITUDE_SHADOW, ["roll (shadow)", "pitch (shadow)"], [red, blue]),
+            lines(bp.ATTITUDE_FIRMWARE, ["roll (firmware)", "pitch (firmware)"],
+                  [(250, 170, 170), (160, 190, 250)]),
+            lines(bp.YAW_RATE, ["yaw rate (shadow)"], [green]),
+            lines(bp.ACCEL, ["acceleration (shadow, eq. 17)"], [red]),
+            lines(bp.ACCEL_FIRMWARE, ["acceleration (firmware)"], [(250, 170, 170)]),
+            lines(bp.SPEED, ["speed (observer)", "wheel speed"], [blue, grey]),
+            lines(bp.ASSIST_SHADOW, ["shadow command", "mass comp.", "gravity comp.",
+                                     "friction comp."], [(235, 235, 235), red, blue, green]),
+            lines(bp.ASSIST_FIRMWARE, ["firmware command"], [orange]),
+            lines(bp.ASSIST_DIFFERENCE, ["shadow − firmware"], [(170, 60, 200)]),
+            lines(bp.IMU_ACCEL, ["forward", "left", "up"], [red, green, blue]),
+            lines(bp.IMU_GYRO, ["forward (roll rate)", "left", "up (yaw rate)"], [red, green, blue]),
+            lines(bp.LINK_RATE, ["samples/s"], [green]),
+            lines(bp.LINK_ERRORS, ["lost frames/s", "bad frames/s"], [orange, red]),
+            lines(bp.LINK_UP, ["link up"], [blue]),
+            ("static", bp.BIKE_SHAPE, None, _bike_drawing()),
+            ("static", bp.WORLD, None, rr.ViewCoordinates.RIGHT_HAND_Z_UP),
+        ]
+
+    def _times(self, block: RideBlock, time_ns: np.ndarray,
+               host_ns: np.ndarray | None = None) -> list[rr.TimeColumn]:
+        idx = [rr.TimeColumn(bp.FIRMWARE_TIME,
+                             duration=(np.asarray(time_ns, np.int64) - block.t0_ns)
+                             .astype("timedelta64[ns]"))]
+        if self.live and host_ns is not None and block.wall_from_mono_ns is not None:
+            idx.append(rr.TimeColumn(bp.HOST_TIME, timestamp=(
+                np.asarray(host_ns, np.int64) + block.wall_from_mono_ns).astype("datetime64[ns]")))
+        return idx
+
+    def _commands(self, block: RideBlock) -> list[Command]:
+        out: list[Command] = []
+        s, e = block.samples, block.shadow
+        n = len(s)
+        if n:
+            host = s.host_ns if np.all(s.host_ns >= 0) else None
+            idx = self._times(block, s.time_ns, host)
+            deg = np.degrees
+
+            def scalars(entity: str, *cols: np.ndarray) -> None:
+                out.append(("columns", entity, idx,
+                            rr.Scalars.columns(scalars=np.column_stack(cols))))
+
+            scalars(bp.ATTITUDE_SHADOW, deg(e.roll_rad), deg(e.pitch_rad))
+            scalars(bp.YAW_RATE, deg(e.yaw_rate_radps))
+            scalars(bp.ACCEL, e.accel_mps2)
+            scalars(bp.SPEED, e.speed_mps, s.speed_mps)
+            scalars(bp.ASSIST_SHADOW, e.motor_force_N, e.mass_N, e.gravity_N, e.friction_N)
+            scalars(bp.ASSIST_FIRMWARE, s.fw_motor_force_N)
+            scalars(bp.ASSIST_DIFFERENCE, e.motor_force_N - s.fw_motor_force_N)
+            scalars(bp.IMU_ACCEL, s.accel_mps2)
+            scalars(bp.IMU_GYRO, deg(s.gyro_radps))
+            self._last_sample_ns = int(s.time_ns[-1])
+            if host is not None:
+                self._last_host = host[-1]
+            out += self._link(block)
+            out += self._poses(block)
+        fw = block.firmware
+        if len(fw):
+            idx = self._times(block, fw.time_ns)
+            out.append(("columns", bp.ATTITUDE_FIRMWARE, idx, rr.Scalars.columns(
+                scalars=np.column_stack([np.degrees(fw.roll_rad), np.degrees(fw.pitch_rad)]))))
+            out.append(("columns", bp.ACCEL_FIRMWARE, idx,
+                        rr.Scalars.columns(scalars=fw.accel_mps2[:, None])))
+        if block.logs:
+            t = np.array([m.time_us * 1000 for m in block.logs], np.int64)
+            out.append(("columns", bp.LOG_FIRMWARE, self._times(block, t), rr.TextLog.columns(
+                text=[m.message.text for m in block.logs],
+                level=[_LEVELS.get(m.message.level, rr.TextLogLevel.INFO) for m in block.logs])))
+        if block.events:
+            out += self._events(block)
+        return out
+
+    def _events(self, block: RideBlock) -> list[Command]:
+        """Link and recording events: a text line each, and the link state as 1/0."""
+        events = block.events
+        at = self._last_sample_ns if self._last_sample_ns is not None else block.t0_ns
+
+        def index(rows: list) -> list[rr.TimeColumn]:
+            idx = self._times(block, np.full(len(rows), at, np.int64))
+            wall = [ev.host_wall_ns for ev in rows]
+            if self.live and all(w >= 0 for w in wall):
+                idx = [idx[0], rr.TimeColumn(bp.HOST_TIME, timestamp=np.array(wall, "datetime64[ns]"))]
+            return idx
+
+        out: list[Command] = [("columns", bp.LOG_LINK, index(list(events)), rr.TextLog.columns(
+            text=[ev.text for ev in events],
+            level=[rr.TextLogLevel.WARN if ev.kind == "link_down" else rr.TextLogLevel.INFO
+                   for ev in events]))]
+        state = [ev for ev in events if ev.kind in ("link_open", "link_up", "link_down")]
+        if state:
+            out.append(("columns", bp.LINK_UP, index(state), rr.Scalars.columns(
+                scalars=np.array([[0.0 if ev.kind == "link_down" else 1.0] for ev in state]))))
+        return out
+
+    def _link(self, block: RideBlock) -> list[Command]:
+        """Samples, lost and bad frames per second of firmware time."""
+        s = block.samples
+        second = (s.time_ns - block.t0_ns) // 1_000_000_000
+        rows: list[tuple[int, np.ndarray]] = []
+        start = 0
+        for k in [*np.flatnonzero(np.diff(second)).tolist(), len(s) - 1]:
+            sec = int(second[start])
+            part = slice(start, k + 1)
+            acc = np.array([k + 1 - start, s.lost_before[part].sum(), s.bad_before[part].sum()])
+            if self._link_second is None:
+                self._link_second = sec
+            if sec != self._link_second:
+                rows.append((self._link_second, self._link_acc))
+                self._link_second, self._link_acc = sec, acc
+            else:
+                self._link_acc = self._link_acc + acc
+            start = k + 1
+        return self._link_rows(block.t0_ns, rows)
+
+    def _link_flush(self, *, final: bool) -> list[Command]:
+        if self._link_second is None or not final:
+            return []
+        rows = [(self._link_second, self._link_acc)]
+        self._link_second = None
+        return self._link_rows(0, rows, relative=True)
+
+    def _link_rows(self, t0_ns: int, rows: list[tuple[int, np.ndarray]], *,
+                   relative: bool = False) -> list[Command]:
+        if not rows:
+            return []
+        # one row per completed second, stamped at its end
+        t = np.array([(sec + 1) * 1_000_000_000 for sec, _ in rows], np.int64)
+        idx = [rr.TimeColumn(bp.FIRMWARE_TIME, duration=t.astype("timedelta64[ns]"))]
+        acc = np.array([a for _, a in rows], float)
+        return [
+            ("columns", bp.LINK_RATE, idx, rr.Scalars.columns(scalars=acc[:, :1])),
+            ("columns", bp.LINK_ERRORS, idx, rr.Scalars.columns(scalars=acc[:, 1:])),
+        ]
+
+    def _poses(self, block: RideBlock) -> list[Command]:
+        """Dead reckoning (speed × heading from yaw rate, climb from pitch) and decimation."""
+        s, e, tr = block.samples, block.shadow, self._track
+        t = s.time_ns
+        prev = tr.last_ns if tr.last_ns is not None else int(t[0])
+        dt = np.diff(t, prepend=prev) * 1e-9
+        dt[(dt < 0) | (dt > 1.0)] = 0.0  # a gap or reboot: do not extrapolate across it
+        heading = tr.heading + np.cumsum(e.yaw_rate_radps * dt)
+        step = e.speed_mps * dt
+        cp = np.cos(e.pitch_rad)
+        xyz = tr.pos + np.cumsum(np.column_stack([
+            step * cp * np.cos(heading), step * cp * np.sin(heading), step * np.sin(e.pitch_rad),
+        ]), axis=0)
+        tr.heading, tr.pos, tr.last_ns = float(heading[-1]), xyz[-1].copy(), int(t[-1])
+        out: list[Command] = []
+        pose = _decimate(t, tr, "next_pose_ns", POSE_RATE_HZ)
+        if pose.size:
+            quat = _quaternions(e.roll_rad[pose], e.pitch_rad[pose], heading[pose])
+            out.append(("columns", bp.BIKE, self._times(block, t[pose], None),
+                        rr.Transform3D.columns(translation=xyz[pose], quaternion=quat)))
+            out.append(("columns", bp.MAP_BIKE, self._times(block, t[pose], None),
+                        rr.Points2D.columns(positions=_map_xy(xyz[pose]),
+                                            radii=np.full(pose.size, 2.0, np.float32))))
+        path = _decimate(t, tr, "next_path_ns", PATH_RATE_HZ)
+        for i in path.tolist():
+            tr.piece_xyz.append(xyz[i])
+            tr.piece_grade.append(float(e.pitch_rad[i]))
+            tr.piece_force.append(float(e.motor_force_N[i]))
+            tr.piece_t.append(int(t[i]))
+        self._t0_ns = block.t0_ns
+        out += self._path_flush(force=False)
+        return out
+
+    def _path_flush(self, *, force: bool) -> list[Command]:
+        tr = self._track
+        out: list[Command] = []
+        while len(tr.piece_xyz) >= PATH_PIECE_POINTS or (force and len(tr.piece_xyz) > 1):
+            k = min(len(tr.piece_xyz), PATH_PIECE_POINTS)
+            xyz = np.array(tr.piece_xyz[:k])
+            t_first = tr.piece_t[0]
+            grade = np.array(tr.piece_grade[:k])
+            force_n = np.array(tr.piece_force[:k])
+            at = np.timedelta64(t_first - self._t0_ns, "ns")
+            name = f"{tr.piece:05d}"
+            out.append(("at", f"{bp.PATH_3D}/{name}", at, rr.LineStrips3D(
+                [xyz], colors=[_grade_color(float(np.mean(grade)))], radii=[0.15])))
+            out.append(("at", f"{bp.MAP_PATH}/{name}", at, rr.Points2D(
+                _map_xy(xyz), colors=_force_colors(force_n), radii=np.full(k, 1.2, np.float32))))
+            tr.piece += 1
+            # keep the last point so consecutive pieces join
+            del tr.piece_xyz[: k - 1], tr.piece_grade[: k - 1], tr.piece_force[: k - 1], \
+                tr.piece_t[: k - 1]
+            if force:
+                break
+        return out
+
+
+def _decimate(t: np.ndarray, track: _Track, attr: str, rate_hz: float) -> np.ndarray:
+    """Indices of samples at about ``rate_hz``, continuing the schedule across blocks."""
+    period = int(1e9 / rate_hz)
+    nxt = getattr(track, attr)
+    if nxt is None:
+        nxt = int(t[0])
+    slots = (t - nxt) // period
+    keep = np.flatnonzero((slots >= 0) & np.diff(slots, prepend=-1).astype(bool))
+    if keep.size:
+        setattr(track, attr, nxt + (int(slots[keep[-1]]) + 1) * period)
+    return keep
+
+
+def _quaternions(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """xyzw quaternions of world_from_bike = Rz(yaw)·Ry(−pitch)·Rx(roll)."""
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(-pitch / 2), np.sin(-pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    w = cy * cp * cr + sy * sp * sr
+    x = cy * cp * sr - sy * sp * cr
+    y = cy * sp * cr + sy * cp * sr
+    z = sy * cp * cr - cy * sp * sr
+    return np.column_stack([x, y, z, w]).astype(np.float32)
+
+
+def _map_xy(xyz: np.ndarray) -> np.ndarray:
+    """Top-down map coordinates: east right, north up (2D views grow y downwards)."""
+    return np.column_stack([xyz[:, 0], -xyz[:, 1]]).astype(np.float32)
+
+
+def _grade_color(pitch_rad: float) -> tuple[int, int, int]:
+    """Blue downhill, grey level, red uphill (saturating at ±8 %)."""
+    g = float(np.clip(np.tan(pitch_rad) / 0.08, -1, 1))
+    if g >= 0:
+        return (int(140 + 110 * g), int(140 - 100 * g), int(140 - 100 * g))
+    return (int(140 + 100 * g), int(140 + 40 * g), int(140 - 100 * g))
+
+
+def _force_colors(force_n: np.ndarray) -> np.ndarray:
+    """RGBA per point: dark blue at 0 N to yellow at 100 N of assist."""
+    f = np.clip(force_n / 100.0, 0, 1)
+    r = (40 + 215 * f).astype(np.uint32)
+    g = (60 + 170 * f).astype(np.uint32)
+    b = (160 - 140 * f).astype(np.uint32)
+    return (r << 24) | (g << 16) | (b << 8) | 0xFF
+
+
+#: The bike is drawn this many times life size, so it shows at the scale of a ride's path.
+BIKE_DRAWING_SCALE = 8.0
+
+
+def _bike_drawing() -> rr.LineStrips3D:
+    """A bicycle in the bike frame (origin at the rear contact point, x forward, z up).
+
+    Metres × BIKE_DRAWING_SCALE.
+    """
+    r = 0.34
+    a = np.linspace(0, 2 * np.pi, 33)
+    rear = np.column_stack([r * np.cos(a), np.zeros_like(a), r + r * np.sin(a)])
+    front = rear + np.array([1.08, 0.0, 0.0])
+    rear_axle, front_axle = np.array([0, 0, r]), np.array([1.08, 0, r])
+    crank, seat, head = np.array([0.42, 0, 0.3]), np.array([0.3, 0, 0.85]), np.array([0.92, 0, 0.9])
+    frame = np.array([rear_axle, crank, seat, rear_axle, seat, head, crank, head, front_axle])
+    v = np.array
+    bars = np.array([head, head + v([0.02, 0.25, 0.12]), head + v([0.02, -0.25, 0.12])])
+    saddle = np.array([seat + v([-0.12, 0, 0.05]), seat + v([0.12, 0, 0.05])])
+    k = BIKE_DRAWING_SCALE
+    return rr.LineStrips3D([k * rear, k * front, k * frame, k * bars, k * saddle],
+                           colors=[(240, 150, 20)] * 5, radii=[0.03 * k] * 5)

@@ -1,0 +1,234 @@
+"""Where the bytes come from: a port (or socket) live, a recording or capture, a simulator.
+
+Every source yields :class:`Input` batches: the reads exactly as they came
+(:class:`firmware_bridge.transport.RawChunk`, with host times) and link
+events.  Live sources record every read themselves (the reader thread writes
+the MCAP file), so the recording never depends on the rest of the app.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ebike_viz.config import Config
+from firmware_bridge import recording as rec
+from firmware_bridge.errors import PortError
+from firmware_bridge.ports import resolve_port
+from firmware_bridge.transport import DEFAULT_BAUDRATE, LinkEvent, LiveLink, RawChunk
+
+log = logging.getLogger(__name__)
+
+#: How often a live source hands what arrived to the pipeline.
+LIVE_CADENCE_S = 0.02
+
+
+@dataclass(frozen=True, slots=True)
+class SourceEvent:
+    """A link or recording event, with host clocks (−1 when unknown)."""
+
+    kind: str  # link_open, link_down, link_up, link_close, note, ...
+    host_mono_ns: int
+    host_wall_ns: int
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class Input:
+    chunks: list[RawChunk]
+    events: list[SourceEvent] = field(default_factory=list)
+    done_bytes: int = 0  # progress of a replay
+    total_bytes: int = 0
+
+
+def _from_link(event: LinkEvent) -> SourceEvent:
+    text = f"{event.kind.value} {event.port}"
+    if event.reason:
+        text += f": {event.reason}"
+    if event.outage_s is not None:
+        text += f" (outage {event.outage_s:.1f} s, {event.outages} so far)"
+    return SourceEvent(event.kind.value, event.host_mono_ns, event.host_wall_ns, text)
+
+
+def _from_recorded(event: rec.RecordedEvent) -> SourceEvent:
+    fields = {k: v for k, v in event.fields.items() if k != "host_mono_ns"}
+    detail = ", ".join(f"{k}={v}" for k, v in fields.items())
+    return SourceEvent(event.kind, event.host_mono_ns, event.host_wall_ns,
+                       f"{event.kind} {detail}".strip())
+
+
+class ReplaySource:
+    """A recording (MCAP) or raw capture (``.bin``), streamed in bounded memory."""
+
+    live = False
+
+    def __init__(self, path: str | Path, *, block_bytes: int = rec.BLOCK_BYTES) -> None:
+        self.source = rec.open_source(path, block_bytes=block_bytes)
+        self.path = self.source.path
+        self.description = f"{self.source.kind.value} {self.path}"
+        self.recording_path: Path | None = None
+
+    def inputs(self) -> Iterator[Input]:
+        total = self.source.size_bytes
+        for block in self.source.iter_blocks():
+            yield Input(block.chunks, [_from_recorded(e) for e in block.events],
+                        block.end_offset, total)
+
+    def stop(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    @property
+    def notes(self) -> list[str]:
+        """What the reader found about the file's ending, as sentences."""
+        s = self.source
+        if s.integrity is rec.Integrity.CLEAN:
+            return []
+        text = f"{self.path.name}: {s.integrity.value}"
+        if s.damage:
+            text += f" ({s.damage})"
+        return [text + "; everything before it was replayed"]
+
+
+def default_record_dir() -> Path:
+    """Per-user folder for live recordings (documented in the README)."""
+    if sys.platform == "win32":
+        base = Path(os.environ.get("LOCALAPPDATA", Path.home() / "AppData" / "Local"))
+    elif sys.platform == "darwin":
+        base = Path.home() / "Library" / "Application Support"
+    else:
+        base = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share")
+    return base / "ebike-viz" / "recordings"
+
+
+class LiveSource:
+    """A serial port, ``socket://`` or other pyserial URL, recorded as it is read."""
+
+    live = True
+
+    def __init__(
+        self,
+        port: str,
+        *,
+        baud: int = DEFAULT_BAUDRATE,
+        record_dir: Path | None,
+        config: Config,
+        cadence_s: float = LIVE_CADENCE_S,
+        extra_metadata: dict[str, str] | None = None,
+    ) -> None:
+        self.port = resolve_port(port) if port == "auto" else port
+        self.baud = baud
+        self.cadence_s = cadence_s
+        self.description = f"port {self.port} at {baud} baud"
+        self.recorder: rec.RecordingWriter | None = None
+        if record_dir is not None:
+            try:
+                Path(record_dir).mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise rec.RecordingError(
+                    f"cannot create the recording folder {record_dir}: {exc.strerror}; "
+                    "pass --record DIR or --no-record"
+                ) from None
+            metadata = {
+                "port": self.port, "baud": baud, "app_version": rec.app_version(),
+                "config": config.to_toml(), **(extra_metadata or {}),
+            }
+            self.recorder = rec.create_recording(record_dir, metadata=metadata)
+        self.recording_path = self.recorder.path if self.recorder else None
+        self.link = LiveLink(self.port, recorder=self.recorder, baudrate=baud)
+        self._stop = threading.Event()
+        try:
+            self.link.start()
+        except PortError:
+            self.close()
+            if self.recorder is not None and self.recorder.raw_messages == 0:
+                self.recorder.path.unlink(missing_ok=True)  # nothing was read: no empty ride file
+            raise
+
+    def inputs(self) -> Iterator[Input]:
+        while not self._stop.is_set():
+            chunks = self.link.get_chunks(timeout_s=self.cadence_s)
+            events = [_from_link(e) for e in self.link.pop_events()]
+            if chunks or events:
+                yield Input(chunks, events)
+        # whatever the reader had already queued when we were told to stop
+        self.link.stop()
+        chunks = self.link.get_chunks(timeout_s=0)
+        events = [_from_link(e) for e in self.link.pop_events()]
+        if chunks or events:
+            yield Input(chunks, events)
+
+    def stop(self) -> None:
+        """Ask ``inputs()`` to end (thread-safe; Ctrl-C and --duration use it)."""
+        self._stop.set()
+
+    @property
+    def notes(self) -> list[str]:
+        out = []
+        if self.link.recording_error:
+            out.append(f"recording stopped: {self.link.recording_error}")
+        dropped = self.link.queue.dropped_chunks
+        if dropped:
+            out.append(f"the app fell behind and skipped {dropped} reads "
+                       "(they are in the recording)")
+        return out
+
+    @property
+    def outages(self) -> int:
+        return self.link.stats.outages
+
+    def close(self) -> None:
+        self.link.stop()
+        if self.recorder is not None:
+            self.recorder.close()
+
+
+class SimulatedPort:
+    """The simulator streaming a ride in real time into a pseudo-terminal of this process.
+
+    ``live --simulate paper`` reads it through :class:`LiveSource` exactly as a
+    bike's USB port, recording included.
+    """
+
+    def __init__(self, scenario: str, *, config: Config, rate_hz: float = 200, seed: int = 0,
+                 duration_s: float | None = None, faults: list[str] | None = None) -> None:
+        from ebike_viz.sim.command import simulate  # the simulator is only needed here
+        from ebike_viz.sim.outputs import serve_pty
+
+        sim = simulate(scenario, duration_s=duration_s, rate_hz=rate_hz, seed=seed,
+                       faults=faults, config=config, live=True)
+        self._ready = threading.Event()
+        self._stop = threading.Event()
+        self.path = ""
+
+        def ready(path: str) -> None:
+            self.path = path
+            self._ready.set()
+
+        def serve() -> None:
+            try:
+                serve_pty(sim.stream, on_ready=ready, stop=self._stop, disconnect=(
+                    (sim.report.disconnect_at_s, sim.report.disconnect_s)
+                    if sim.report.disconnect_at_s is not None else None))
+            except Exception:  # the simulator thread must never take the app down silently
+                log.exception("simulator stream failed")
+                self._ready.set()
+
+        self.finished = threading.Thread(target=serve, name="simulator", daemon=True)
+        self.finished.start()
+        if not self._ready.wait(10) or not self.path:
+            raise PortError("the simulator could not open a pseudo-terminal")
+
+    def done(self) -> bool:
+        return not self.finished.is_alive()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.finished.join(timeout=2)
