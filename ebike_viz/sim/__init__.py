@@ -19,6 +19,7 @@ Layers (each module is pure numpy/scipy except :mod:`outputs` and :mod:`command`
     truth      the ground-truth CSV
     outputs    .bin, .mcap, live pty and TCP
     command    simulate() and run_simulate() for the CLI
+    trips      scenario profiles from recorded 1 Hz rides
 """
 
 from __future__ import annotations

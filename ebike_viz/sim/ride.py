@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import logging
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -42,8 +42,6 @@ from ebike_viz.sim.errors import SimulationError
 from ebike_viz.sim.scenario import Scenario
 from firmware_bridge.messages import ESTIMATE_DTYPE, SENSOR_DTYPE, MessageType, Status
 from firmware_bridge.samples import SensorSamples, sensor_to_si
-
-log = logging.getLogger(__name__)
 
 ASSIST_MODES = ("off", "truth", "observer")
 MIN_RATE_HZ, MAX_RATE_HZ = 50, 1000
@@ -127,7 +125,8 @@ class SimulatedRide:
 
 def check_rate(rate_hz: float) -> int:
     """The sample rate as an int, or a :class:`SimulationError` outside 50–1000 Hz."""
-    if isinstance(rate_hz, bool) or not isinstance(rate_hz, int | float) or rate_hz != int(rate_hz):
+    if (isinstance(rate_hz, bool) or not isinstance(rate_hz, int | float)
+            or not math.isfinite(rate_hz) or rate_hz != int(rate_hz)):
         raise SimulationError(f"sample rate must be a whole number of Hz, not {rate_hz!r}")
     if not MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ:
         raise SimulationError(
@@ -165,13 +164,8 @@ def simulate_ride(
     timeline = make_timeline(n, rate, wrap_at_s=wrap_at_s, reboot_at_s=reboot_at_s)
     bench = _Bench(scenario, timeline, rate, duration, seed, config)
     ride, kin, records, estimate, passes = bench.run(assist_mode, sends)
-    slope = scenario.route.at(ride.distance_m).slope_rad
-    truth_motor = assist_command(
-        ride.accel_mps2, -GRAVITY_MPS2 * np.sin(slope), ride.speed_mps,
-        assist=config.assist, bike=config.bike,
-    ).motor_force_N
     return SimulatedRide(scenario, rate, seed, assist_mode, sends, config, timeline, ride, kin,
-                         records, estimate, truth_motor, passes)
+                         records, estimate, bench.truth_command(ride), passes)
 
 
 class _Bench:
@@ -268,6 +262,7 @@ class _Bench:
                             mount=self.mount), sent
 
     def truth_command(self, ride: dynamics.Longitudinal) -> np.ndarray:
+        """Eq. (2) on the true acceleration, slope and speed, with the configured limits."""
         slope = self.scenario.route.at(ride.distance_m).slope_rad
         return assist_command(ride.accel_mps2, -GRAVITY_MPS2 * np.sin(slope), ride.speed_mps,
                               assist=self.config.assist, bike=self.config.bike).motor_force_N

@@ -17,7 +17,14 @@ import numpy as np
 from ebike_viz.sim.ride import BOOT_HELLO_US, FIRST_SAMPLE_US, SimulatedRide
 from firmware_bridge import messages as msgs
 from firmware_bridge.framing import encode_message, encode_payload_rows
-from firmware_bridge.messages import HelloFlags, LogLevel, MessageType, Status
+from firmware_bridge.messages import (
+    ESTIMATE_DTYPE,
+    SENSOR_DTYPE,
+    HelloFlags,
+    LogLevel,
+    MessageType,
+    Status,
+)
 
 FIRMWARE_VERSION = 0x0102  # "1.2"
 DEVICE_NAME = "ebike-sim"
@@ -136,13 +143,13 @@ def _segment_stream(ride: SimulatedRide, seg: int) -> WireStream:
 
     sensor = ride.sensor[idx].copy()
     sensor["seq"] = seq_sensor & 0xFFFF
-    sensor_frames = frame_rows(sensor.view(np.uint8).reshape(n, -1))
+    sensor_frames = frame_rows(sensor.view(np.uint8).reshape(n, SENSOR_DTYPE.itemsize))
     pieces_len = np.empty(total, np.int64)
     pieces_len[n_extra : n_extra + n] = sensor_frames.shape[1]
     if sends_estimate:
         est = ride.estimate[idx].copy()
         est["seq"] = seq_est & 0xFFFF
-        est_frames = frame_rows(est.view(np.uint8).reshape(n, -1))
+        est_frames = frame_rows(est.view(np.uint8).reshape(n, ESTIMATE_DTYPE.itemsize))
         pieces_len[n_extra + n :] = est_frames.shape[1]
     extra_frames = []
     flags = int(HelloFlags.SENDS_ESTIMATE) if sends_estimate else 0

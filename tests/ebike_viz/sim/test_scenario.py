@@ -102,7 +102,8 @@ def test_rates_in_range(rate: float) -> None:
 
 
 @pytest.mark.parametrize(("rate", "message"), [(49, "outside 50–1000 Hz"), (1001, "outside"),
-                                               (200.5, "whole number"), ("fast", "whole number")])
+                                               (200.5, "whole number"), ("fast", "whole number"),
+                                               (float("inf"), "whole number"), (float("nan"), "whole number")])
 def test_rates_out_of_range(rate: object, message: str) -> None:
     with pytest.raises(SimulationError, match=message):
         check_rate(rate)  # type: ignore[arg-type]
