@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from ebike_viz.frames import GRAVITY_MPS2 as G
-from ebike_viz.frames import world_from_bike
+from ebike_viz.frames import paper_accel, paper_gyro, world_from_bike
+from ebike_viz.sim import simulate
 from ebike_viz.sim.kinematics import body_rates, specific_force
 from ebike_viz.sim.route import Route, Segment
 
@@ -130,3 +131,23 @@ def test_repeating_route_ramps_back_instead_of_jumping() -> None:
     road = route.at(s)
     assert np.max(np.abs(np.diff(road.slope_rad))) < 1e-4
     assert road.heading_rad[-1] == pytest.approx(3 * np.pi)
+
+
+def test_the_signals_carry_what_the_papers_model_ignores() -> None:
+    """Residual of eq. (5) with the paper's centrifugal model on the true states: not zero."""
+    sim = simulate("paper", duration_s=70, rate_hz=100, seed=1, assist_mode="off")
+    k, r = sim.ride.kin, sim.ride.ride
+    a_s = paper_accel(k.specific_force_mps2)
+    w1 = paper_gyro(k.gyro_radps)[:, 0]
+    th, ps = k.roll_rad, k.pitch_rad
+    g_s = np.stack([-G * np.cos(th) * np.cos(ps), G * np.sin(th) * np.cos(ps), -G * np.sin(ps)], -1)
+    ell = 0.5
+    model = g_s + np.stack([0 * w1, r.speed_mps * w1, -r.accel_mps2 + ell * w1**2], -1)
+    residual = a_s - model
+    turning = np.abs(k.yaw_rate_radps) > 0.2
+    # a_cx: in a balanced turn the up axis reads about g / cos θ, which the paper drops
+    assert np.max(np.abs(residual[turning, 0])) > 0.2
+    # sideways: the IMU's height times the roll acceleration (sway), and ℓ·φ̈ entering a turn
+    assert np.sqrt(np.mean(residual[:, 1] ** 2)) > 0.1
+    # the yaw rate is not ω1 while leaning
+    assert np.max(np.abs(w1 - k.yaw_rate_radps)[turning]) > 0.01
