@@ -49,6 +49,7 @@ BOOT_HELLO_US = 50_000  # boot HELLO this long after power-up
 FIRST_SAMPLE_US = 100_000  # first SENSOR sample this long after power-up
 REBOOT_GAP_US = 250_000  # no samples while the firmware restarts
 WRAP_US = 1 << 32
+MAX_DURATION_S = 12 * 3600
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,8 +157,11 @@ def simulate_ride(
     if assist_mode not in ASSIST_MODES:
         raise SimulationError(f"assist mode {assist_mode!r} is not one of {', '.join(ASSIST_MODES)}")
     duration = scenario.duration_s if duration_s is None else float(duration_s)
-    if not 0.1 <= duration <= 48 * 3600:
-        raise SimulationError(f"duration {duration:g} s is outside 0.1 s to 48 h")
+    if not 0.1 <= duration <= MAX_DURATION_S:
+        raise SimulationError(
+            f"duration {duration:g} s is outside 0.1 s to {MAX_DURATION_S // 3600} h "
+            "(the whole ride is held in memory, about 0.8 GB per hour at 200 Hz)"
+        )
     config = config or Config()
     sends = assist_mode == "observer" if send_estimates is None else bool(send_estimates)
     n = round(duration * rate) + 1

@@ -166,9 +166,9 @@ def scenario_from_dict(
     route = _route(data.get("route", []), source, repeat)
     duration = data.get("duration_s", float(t_s[-1]))
     if isinstance(duration, bool) or not isinstance(duration, int | float) or not (
-        0 < duration <= 48 * 3600
+        0 < duration <= 12 * 3600
     ):
-        raise ScenarioError(f"{source}: duration_s must be a number of seconds in (0, 172800]")
+        raise ScenarioError(f"{source}: duration_s must be a number of seconds in (0, 43200]")
     rider = _table(RiderModel, data.get("rider", {}), "rider", source)
     vehicle = _table(VehicleModel, data.get("vehicle", {}), "vehicle", source)
     sensors = _table(SensorModel, data.get("sensors", {}), "sensors", source)
