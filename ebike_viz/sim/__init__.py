@@ -24,7 +24,13 @@ Layers (each module is pure numpy/scipy except :mod:`outputs` and :mod:`command`
 
 from __future__ import annotations
 
-from ebike_viz.sim.command import Simulation, run_simulate, simulate, truth_path_for
+from ebike_viz.sim.command import (
+    Simulation,
+    compare_assist,
+    run_simulate,
+    simulate,
+    truth_path_for,
+)
 from ebike_viz.sim.errors import ScenarioError, SimulationError
 from ebike_viz.sim.faults import FaultReport, FaultSpec, parse_faults
 from ebike_viz.sim.ride import ASSIST_MODES, SimulatedRide, simulate_ride
@@ -42,6 +48,7 @@ __all__ = [
     "SimulationError",
     "Truth",
     "builtin_names",
+    "compare_assist",
     "load_scenario",
     "parse_faults",
     "read_truth_csv",

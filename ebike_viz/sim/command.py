@@ -90,6 +90,24 @@ def simulate(
     return Simulation(ride, stream, spec, report)
 
 
+def compare_assist(
+    scenario: str | Path | Scenario,
+    *,
+    duration_s: float | None = None,
+    rate_hz: float = 200,
+    seed: int = 0,
+    config: Config | None = None,
+    modes: tuple[str, ...] = ("off", "observer", "truth"),
+) -> dict[str, float]:
+    """The paper's experiment: the same ride per assist mode → RMS of the rider's pedal force, N."""
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    return {
+        mode: simulate(sc, duration_s=duration_s, rate_hz=rate_hz, seed=seed, config=config,
+                       assist_mode=mode).pedal_rms_N
+        for mode in modes
+    }
+
+
 def truth_path_for(out: Path) -> Path:
     """``ride.mcap`` → ``ride.truth.csv`` beside it."""
     return out.with_name(out.stem + ".truth.csv")

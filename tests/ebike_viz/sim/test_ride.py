@@ -11,7 +11,7 @@ from ebike_viz.assist import assist_command
 from ebike_viz.config import Config, load_config
 from ebike_viz.frames import GRAVITY_MPS2
 from ebike_viz.observer import ShadowObserver
-from ebike_viz.sim import Simulation, simulate
+from ebike_viz.sim import Simulation, compare_assist, simulate
 from ebike_viz.sim.scenario import scenario_from_toml
 from firmware_bridge.messages import Status
 
@@ -68,6 +68,8 @@ def test_assist_lightens_the_riders_load_on_the_paper_ride() -> None:
     assert with_assist.pedal_rms_N < 0.7 * without.pedal_rms_N
     # the same maneuvering: the rider still follows the target speed
     assert abs(with_assist.ride.ride.distance_m[-1] - without.ride.ride.distance_m[-1]) < 15
+    rms = compare_assist("paper", rate_hz=100, seed=2, modes=("off", "observer"))
+    assert rms == {"off": without.pedal_rms_N, "observer": with_assist.pedal_rms_N}
 
 
 def test_same_seed_same_bytes_other_seed_other_noise() -> None:
