@@ -50,6 +50,7 @@ FIRST_SAMPLE_US = 100_000  # first SENSOR sample this long after power-up
 REBOOT_GAP_US = 250_000  # no samples while the firmware restarts
 WRAP_US = 1 << 32
 MAX_DURATION_S = 12 * 3600
+LOOP_WINDOW_S = 2.0  # closed-loop window (docs/simulator.md, "Closing the assist loop")
 
 
 @dataclass(frozen=True, slots=True)
@@ -277,7 +278,7 @@ class _Bench:
         """Close the assist loop window by window; returns ride, kinematics, records, estimates."""
         n, tl = self.n, self.timeline
         observer = ShadowObserver(self.config) if mode == "observer" else None
-        window = n if mode == "off" else max(self.rate // 2, 8)
+        window = n if mode == "off" else max(int(self.rate * LOOP_WINDOW_S), 8)
         parts: list[tuple[dynamics.Longitudinal, kinematics.Kinematics | None,
                           np.ndarray | None, Estimates | None]] = []
         state = dynamics.RideState()
