@@ -196,8 +196,9 @@ def run_simulate(
     except KeyboardInterrupt:
         print_("stopped")
         return 0
-    print_(f"stream ended: {stats.bytes_written} bytes sent, {stats.bytes_dropped} dropped "
-           "(nobody reading)" + (f", {stats.reconnects} reconnect(s)" if stats.reconnects else ""))
+    print_(f"stream ended: {stats.bytes_written} bytes sent, {stats.bytes_dropped} lost "
+           "(no reader, or the link down)"
+           + (f", {stats.reconnects} reconnect(s)" if stats.reconnects else ""))
     return 0
 
 
