@@ -1,13 +1,15 @@
 """Where a simulated stream goes: a raw capture, an MCAP recording, or a live port.
 
 Live streams pace the bytes in real time, each frame leaving at its sample's
-time, written in blocks every few milliseconds like a USB serial adapter:
+time, written in blocks every few milliseconds like a USB serial adapter.  The
+ride starts when the first reader connects (so a viewer started after the
+simulator sees it from the boot HELLO on); bytes due while no reader is
+connected afterwards are lost, as on a real port.
 
 * :func:`serve_pty` — a pseudo-terminal in raw mode; its path (``/dev/pts/N``)
-  works with ``ebike-viz live --port`` exactly like a bike.  Nobody reading:
-  the kernel buffer fills and further bytes are dropped, as on a real port.
+  works with ``ebike-viz live --port`` exactly like a bike.
 * :func:`serve_tcp` — a TCP server (``socket://HOST:PORT``), one client at a
-  time; bytes sent while no client is connected are lost.
+  time.
 
 A ``disconnect_at_s`` closes the port (pty: the device vanishes; TCP: the
 connection and the listener close) for ``disconnect_s`` and reopens it.
@@ -152,10 +154,17 @@ def _run_paced(
     on_disconnect: Callable[[], None],
     on_reconnect: Callable[[], None],
     poll: Callable[[], None] | None = None,
+    has_reader: Callable[[], bool] | None = None,
     block_s: float = BLOCK_S,
 ) -> LiveStats:
     stats = LiveStats()
     pacer = _Pacer(stream)
+    while has_reader is not None and not has_reader():  # the ride starts with its first reader
+        if stop is not None and stop.is_set():
+            return stats
+        if poll is not None:
+            poll()
+        time.sleep(block_s)
     start = time.monotonic()
     first = float(stream.time_s[0]) if len(stream) else 0.0
     start -= max(first, 0.0)  # boot frames go out at once
@@ -193,8 +202,12 @@ def serve_pty(
     stop: threading.Event | None = None,
     disconnect: tuple[float, float] | None = None,
     linger_s: float = 0.5,
+    wait_for_reader: bool = True,
 ) -> LiveStats:
-    """Play ``stream`` in real time into a new pseudo-terminal; ``on_ready(path)`` once it exists."""
+    """Play ``stream`` in real time into a new pseudo-terminal; ``on_ready(path)`` once it exists.
+
+    With ``wait_for_reader`` the ride starts when something opens the port.
+    """
     port = _Pty()
     on_ready(port.path)
 
@@ -207,7 +220,8 @@ def serve_pty(
 
     try:
         stats = _run_paced(stream, port.write, stop=stop, disconnect=disconnect,
-                           on_disconnect=port.close, on_reconnect=reconnect)
+                           on_disconnect=port.close, on_reconnect=reconnect,
+                           has_reader=port.has_reader if wait_for_reader else None)
         time.sleep(linger_s)  # let the reader drain before the device goes away
         return stats
     finally:
@@ -215,8 +229,10 @@ def serve_pty(
 
 
 class _Pty:
+    """The master side of a pty; the slave is left to the reader (its raw mode persists)."""
+
     def __init__(self) -> None:
-        self.master = self.slave = -1
+        self.master = -1
         self.path = ""
         self.open()
 
@@ -224,11 +240,21 @@ class _Pty:
         deadline = time.monotonic() + 2.0
         while self.path and os.path.exists(self.path) and time.monotonic() < deadline:
             time.sleep(0.01)  # wait for the reader to let go, so the same path comes back
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)  # no echo, no line editing: bytes pass untouched
-        self.path = os.ttyname(self.slave)
+        self.master, slave = os.openpty()
+        tty.setraw(slave)  # no echo, no line editing: bytes pass untouched
+        self.path = os.ttyname(slave)
+        # Closed here so that the master sees POLLHUP until a reader opens the slave
+        # (has_reader); bytes written meanwhile are discarded, as on an unread port.
+        os.close(slave)
         flags = fcntl.fcntl(self.master, fcntl.F_GETFL)
         fcntl.fcntl(self.master, fcntl.F_SETFL, flags | os.O_NONBLOCK)
+
+    def has_reader(self) -> bool:
+        if self.master < 0:
+            return False
+        poller = select.poll()
+        poller.register(self.master, select.POLLHUP)
+        return not any(event & select.POLLHUP for _, event in poller.poll(0))
 
     def write(self, data: bytes) -> int:
         try:
@@ -241,11 +267,10 @@ class _Pty:
             raise
 
     def close(self) -> None:
-        for fd in (self.master, self.slave):
-            if fd >= 0:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
-        self.master = self.slave = -1
+        if self.master >= 0:
+            with contextlib.suppress(OSError):
+                os.close(self.master)
+        self.master = -1
 
 
 def serve_tcp(
@@ -257,14 +282,19 @@ def serve_tcp(
     stop: threading.Event | None = None,
     disconnect: tuple[float, float] | None = None,
     linger_s: float = 0.5,
+    wait_for_reader: bool = True,
 ) -> LiveStats:
-    """Serve ``stream`` in real time on ``host:port`` (0: any free port); ``on_ready(url)``."""
+    """Serve ``stream`` in real time on ``host:port`` (0: any free port); ``on_ready(url)``.
+
+    With ``wait_for_reader`` the ride starts when the first client connects.
+    """
     server = _TcpServer(host, port)
     on_ready(f"socket://{server.host}:{server.port}")
     try:
         stats = _run_paced(stream, server.send, stop=stop, disconnect=disconnect,
                            on_disconnect=server.close, on_reconnect=server.listen,
-                           poll=server.accept)
+                           poll=server.accept,
+                           has_reader=(lambda: server.client is not None) if wait_for_reader else None)
         time.sleep(linger_s)
         return stats
     finally:

@@ -47,15 +47,15 @@ def _read_with_bridge(url: str, thread: threading.Thread, *, backoff: Backoff | 
 
 
 def test_pty_stream_reads_like_a_bike_in_real_time(short_ride: Simulation) -> None:
-    start = time.monotonic()
     thread, path = _serve(serve_pty, stream=short_ride.stream)
     assert path.startswith("/dev/")
+    time.sleep(0.3)  # a viewer starting late: the ride waits for its reader
+    start = time.monotonic()
     data, _ = _read_with_bridge(path, thread)
     assert time.monotonic() - start >= 1.5  # a 1.6 s ride takes 1.6 s
     d = decode(data)
-    sent = int(short_ride.ride.timeline.sent.sum())
-    assert d.counters.sensor >= 0.95 * sent
-    assert d.counters.bad_frames <= 1  # at most a frame cut by the moment the port opened
+    assert d.counters.sensor == int(short_ride.ride.timeline.sent.sum())  # from the boot HELLO on
+    assert d.counters.bad_frames == d.counters.lost_frames == 0
     assert d.stream.device.device_name == "ebike-sim"
     assert np.all(np.diff(d.samples.time_ns) == 5_000_000)
 
@@ -63,10 +63,11 @@ def test_pty_stream_reads_like_a_bike_in_real_time(short_ride: Simulation) -> No
 def test_tcp_stream_to_the_bridge(short_ride: Simulation) -> None:
     thread, url = _serve(serve_tcp, stream=short_ride.stream, port=0)
     assert url.startswith("socket://127.0.0.1:")
+    time.sleep(0.3)
     data, _ = _read_with_bridge(url, thread)
     d = decode(data)
-    assert d.counters.sensor >= 0.9 * int(short_ride.ride.timeline.sent.sum())
-    assert d.counters.bad_frames <= 1
+    assert d.counters.sensor == int(short_ride.ride.timeline.sent.sum())
+    assert d.counters.bad_frames == d.counters.lost_frames == 0
 
 
 def test_tcp_disconnect_and_reconnect(short_ride: Simulation) -> None:
