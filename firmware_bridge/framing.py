@@ -244,6 +244,9 @@ _PAYLOAD_SIZE = {int(t): n for t, n in msgs.PAYLOAD_SIZE.items()}
 _LOG = int(MessageType.LOG)
 
 
+_NOTHING = FrameBatch()
+
+
 class FrameDecoder:
     """Incremental decoder: ``feed(bytes) -> FrameBatch``, ``flush()`` at end of stream."""
 
@@ -366,33 +369,34 @@ class FrameDecoder:
             else:
                 singles.append((ordinal, end, raw[:-2]))
 
-        batch, not_bad, lost_at, lost_n = self._classify(pay_ord, pay_end, pay_rows, singles)
-        return self._attribute(batch, int(ordinals[0]) if n_seg else 0, n_seg, not_bad, lost_at,
-                               lost_n)
+        return self._classify(pay_ord, pay_end, pay_rows, singles,
+                              first=int(ordinals[0]) if n_seg else 0, n_seg=n_seg)
 
     def _attribute(
-        self, batch: FrameBatch, first: int, n_seg: int, not_bad: np.ndarray,
-        lost_at: np.ndarray, lost_n: np.ndarray,
-    ) -> FrameBatch:
-        """Attribute lost and bad frames to the next SENSOR sample (carrying the remainder)."""
+        self, first: int, n_seg: int, not_bad: np.ndarray, lost_at: np.ndarray,
+        lost_n: np.ndarray, sensor_ordinal: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Attribute lost and bad frames to the next SENSOR sample (carrying the remainder).
+
+        Returns ``(sensor_lost, sensor_bad)``, one entry per SENSOR sample.
+        """
         bad = np.ones(n_seg, np.int64)
         bad[not_bad - first] = 0
         lost = np.zeros(n_seg, np.int64)
         lost[lost_at - first] = lost_n
         cum_bad, cum_lost = np.cumsum(bad), np.cumsum(lost)
-        idx = batch.sensor_ordinal - first
+        idx = sensor_ordinal - first
         if idx.size == 0:
             self._bad_carry += int(cum_bad[-1]) if n_seg else 0
             self._lost_carry += int(cum_lost[-1]) if n_seg else 0
-            return batch
+            return _i64(), _i64()
         at_bad, at_lost = cum_bad[idx], cum_lost[idx]
-        sensor_bad = np.diff(at_bad, prepend=0)
-        sensor_lost = np.diff(at_lost, prepend=0)
+        sensor_bad, sensor_lost = _steps(at_bad), _steps(at_lost)
         sensor_bad[0] += self._bad_carry
         sensor_lost[0] += self._lost_carry
         self._bad_carry = int(cum_bad[-1] - at_bad[-1])
         self._lost_carry = int(cum_lost[-1] - at_lost[-1])
-        return dataclasses.replace(batch, sensor_lost=sensor_lost, sensor_bad=sensor_bad)
+        return sensor_lost, sensor_bad
 
     def _classify(
         self,
@@ -400,18 +404,22 @@ class FrameDecoder:
         pay_end: list[np.ndarray],
         pay_rows: list[np.ndarray],
         singles: list[tuple[int, int, bytes]],
-    ) -> tuple[FrameBatch, np.ndarray, np.ndarray, np.ndarray]:
+        *,
+        first: int,
+        n_seg: int,
+    ) -> FrameBatch:
         """Check headers and bodies, track sequence and clock, split by type.
 
-        Also returns the ordinals of frames that are not bad, and the ordinals
-        and sizes of sequence gaps (frames lost just before that frame).
+        ``first``/``n_seg``: ordinals of this feed's segments, for attributing
+        bad and lost frames to samples.
         """
-        nothing = (FrameBatch(), _i64(), _i64(), _i64())
         c = self.counters
+        nothing = _NOTHING
         # Header fields of every CRC-valid payload, in stream order.
         heads = [(o, e, r[:, :8]) for o, e, r in zip(pay_ord, pay_end, pay_rows, strict=True)]
         ordinal = np.concatenate([o for o, _, _ in heads] + [np.array([s[0] for s in singles], np.int64)])
         if ordinal.size == 0:
+            self._bad_carry += n_seg
             return nothing
         head = np.concatenate(
             [h for _, _, h in heads]
@@ -429,18 +437,22 @@ class FrameDecoder:
             [np.arange(r.shape[0], dtype=np.int64) for r in pay_rows]
             + [np.arange(len(singles), dtype=np.int64)]
         )
-        order = np.argsort(ordinal, kind="stable")
-        ordinal, head, size, group, row = ordinal[order], head[order], size[order], group[order], row[order]
+        if ordinal.size > 1 and np.any(ordinal[1:] < ordinal[:-1]):  # several groups interleave
+            order = np.argsort(ordinal, kind="stable")
+            ordinal, head, size, group, row = (ordinal[order], head[order], size[order],
+                                               group[order], row[order])
 
         version_ok = head[:, 0] == msgs.PROTOCOL_VERSION
         c.bad_version += int(np.count_nonzero(~version_ok))
         size_ok = size <= msgs.MAX_PAYLOAD
         c.bad_length += int(np.count_nonzero(version_ok & ~size_ok))
         tracked = version_ok & size_ok
-        ordinal, head, size, group, row = (
-            ordinal[tracked], head[tracked], size[tracked], group[tracked], row[tracked]
-        )
+        if not tracked.all():
+            ordinal, head, size, group, row = (
+                ordinal[tracked], head[tracked], size[tracked], group[tracked], row[tracked]
+            )
         if ordinal.size == 0:
+            self._bad_carry += n_seg
             return nothing
         mtype = head[:, 1]
         seq = head[:, 2].astype(np.int64) | (head[:, 3].astype(np.int64) << 8)
@@ -516,19 +528,23 @@ class FrameDecoder:
             np.array([m.ordinal for m in others], np.int64),
         ]))
         has_gap = gaps > 0
-        batch = FrameBatch(
+        sensor_ordinal = ordinal[sel_s]
+        sensor_lost, sensor_bad = self._attribute(
+            first, n_seg, not_bad, ordinal[has_gap], gaps[has_gap], sensor_ordinal)
+        return FrameBatch(
             sensor=sensor,
             sensor_time_us=ticks.time_us[sel_s],
             sensor_segment=ticks.segment[sel_s],
             sensor_end=end_all[sel_s],
-            sensor_ordinal=ordinal[sel_s],
+            sensor_ordinal=sensor_ordinal,
+            sensor_lost=sensor_lost,
+            sensor_bad=sensor_bad,
             estimate=estimate,
             estimate_time_us=ticks.time_us[sel_e],
             estimate_ordinal=ordinal[sel_e],
             others=tuple(others),
             reboot_times_us=tuple(ticks.time_us[ticks.new_segment].tolist()),
         )
-        return batch, not_bad, ordinal[has_gap], gaps[has_gap]
 
     def _track_sequence(self, seq: np.ndarray, new_segment: np.ndarray) -> np.ndarray:
         """Count gaps and duplicates; return the frames lost just before each frame."""
@@ -542,6 +558,14 @@ class FrameDecoder:
         self.counters.duplicate_frames += int(np.count_nonzero(step == 0))
         self._last_seq = int(seq[-1])
         return gaps
+
+
+def _steps(cumulative: np.ndarray) -> np.ndarray:
+    """First differences with the first value kept (np.diff(prepend=0), without its cost)."""
+    out = np.empty_like(cumulative)
+    out[0] = cumulative[0]
+    np.subtract(cumulative[1:], cumulative[:-1], out=out[1:])
+    return out
 
 
 def _is_one_of(values: np.ndarray, choices: tuple[int, ...] | np.ndarray) -> np.ndarray:

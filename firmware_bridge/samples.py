@@ -54,11 +54,14 @@ class Mount:
 
     def to_bike(self, chip: np.ndarray) -> np.ndarray:
         """Rotate ``(n, 3)`` chip-axis vectors into the bike frame."""
-        return chip @ self.bike_from_chip.T
+        # a signed permutation: gather and flip, far cheaper than a (n,3)@(3,3) matmul
+        axis = np.argmax(np.abs(self.bike_from_chip), axis=1)
+        sign = self.bike_from_chip[np.arange(3), axis]
+        return np.asarray(chip)[:, axis] * sign
 
     def to_chip(self, bike: np.ndarray) -> np.ndarray:
         """Rotate ``(n, 3)`` bike-frame vectors into chip axes."""
-        return bike @ self.bike_from_chip
+        return np.asarray(bike) @ self.bike_from_chip
 
 
 @dataclass(frozen=True, slots=True)
