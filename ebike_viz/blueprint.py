@@ -15,12 +15,10 @@ HOST_TIME = "host_time"  # live only: host wall clock when the bytes arrived
 ATTITUDE_SHADOW = "/attitude/shadow"  # [roll, pitch] deg, Python shadow observer
 ATTITUDE_FIRMWARE = "/attitude/firmware"  # [roll, pitch] deg, the firmware's ESTIMATE frames
 YAW_RATE = "/yaw_rate/shadow"  # [yaw rate] deg/s, eq. (16)
-ACCEL = "/motion/accel"  # [a eq. 17] m/s²
-ACCEL_FIRMWARE = "/motion/accel_firmware"  # [a from ESTIMATE] m/s²
-SPEED = "/motion/speed"  # [estimated v, wheel speed] m/s
-ASSIST_SHADOW = "/assist/shadow"  # [total, mass, gravity, friction] N
-ASSIST_FIRMWARE = "/assist/firmware"  # [commanded] N, from the SENSOR frames
-ASSIST_DIFFERENCE = "/assist/difference"  # [shadow − firmware] N
+MOTION_SHADOW = "/motion/shadow"  # [a eq. 17 m/s², observer speed m/s, wheel speed m/s]
+MOTION_FIRMWARE = "/motion/firmware"  # [a m/s², v m/s] from ESTIMATE frames
+#: [shadow command, mass, gravity, friction compensation, firmware command, shadow − firmware] N
+ASSIST = "/assist/force"
 IMU_ACCEL = "/imu/accel"  # [forward, left, up] m/s², specific force, bike frame
 IMU_GYRO = "/imu/gyro"  # [forward, left, up] deg/s, bike frame
 LINK_RATE = "/link/rate"  # [samples/s]
