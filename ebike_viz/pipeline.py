@@ -32,8 +32,8 @@ from firmware_bridge.stream import Telemetry, TelemetryStream
 
 log = logging.getLogger(__name__)
 
-#: Paced replay hands the sinks slices of at most this much ride time.
-PACE_SLICE_NS = 50_000_000
+#: Paced replay hands the sinks a slice about this often (wall clock).
+PACE_SLICE_S = 0.05
 
 
 class Sink(Protocol):
@@ -212,7 +212,7 @@ def run_pipeline(
             wall_from_mono_ns=state.wall_from_mono,
         )
         state.note(block)
-        for part in _slices(block) if pacer else [block]:
+        for part in _slices(block, int(PACE_SLICE_S * speed * 1e9)) if pacer else [block]:
             if pacer and len(part):
                 pacer.wait_until(int(part.samples.time_ns[-1]))
             for sink in guarded:
@@ -291,12 +291,12 @@ def _empty_telemetry() -> Telemetry:
                      EstimateSamples(np.zeros(0, np.int64), np.zeros((0, 3)), e, e, e, e, e))
 
 
-def _slices(block: RideBlock) -> list[RideBlock]:
-    """Cut a block into pieces of at most PACE_SLICE_NS of ride time (for paced replay)."""
+def _slices(block: RideBlock, slice_ns: int) -> list[RideBlock]:
+    """Cut a block into pieces of at most ``slice_ns`` of ride time (for paced replay)."""
     t = block.samples.time_ns
-    if len(t) < 2 or t[-1] - t[0] <= PACE_SLICE_NS:
+    if len(t) < 2 or t[-1] - t[0] <= slice_ns:
         return [block]
-    edges = np.arange(t[0], t[-1], PACE_SLICE_NS)[1:]
+    edges = np.arange(t[0], t[-1], slice_ns)[1:]
     cuts = [0, *np.searchsorted(t, edges).tolist(), len(t)]
     out = []
     for i, (lo, hi) in enumerate(itertools.pairwise(cuts)):

@@ -12,6 +12,7 @@ import logging
 import os
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,8 +25,10 @@ from firmware_bridge.transport import DEFAULT_BAUDRATE, LinkEvent, LiveLink, Raw
 
 log = logging.getLogger(__name__)
 
-#: How often a live source hands what arrived to the pipeline.
-LIVE_CADENCE_S = 0.02
+#: How often a live source hands what arrived to the pipeline: each hand-over costs a
+#: fixed amount of numpy/Rerun work, so fewer, larger ones keep the app near 20 % of a
+#: core at 1000 samples/s while the oldest byte still reaches the viewer within ~45 ms.
+LIVE_CADENCE_S = 0.04
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,11 +156,19 @@ class LiveSource:
             raise
 
     def inputs(self) -> Iterator[Input]:
+        """One batch every ``cadence_s`` (also when empty, so the pipeline sees its clock)."""
+        due = time.monotonic() + self.cadence_s
+        chunks: list[RawChunk] = []
         while not self._stop.is_set():
-            chunks = self.link.get_chunks(timeout_s=self.cadence_s)
+            now = time.monotonic()
+            if now < due:
+                # wait for the reader, but hand over at the cadence, not at every read
+                self._stop.wait(due - now)
+                continue
+            chunks = self.link.get_chunks(timeout_s=0)
             events = [_from_link(e) for e in self.link.pop_events()]
-            if chunks or events:
-                yield Input(chunks, events)
+            due = max(due + self.cadence_s, now)
+            yield Input(chunks, events)
         # whatever the reader had already queued when we were told to stop
         self.link.stop()
         chunks = self.link.get_chunks(timeout_s=0)

@@ -41,15 +41,25 @@ log = logging.getLogger(__name__)
 
 DEFAULT_VIEWER_PORT = 9876
 #: Transforms and path points per second of ride (the plots keep every sample).
-POSE_RATE_HZ = 25.0
+POSE_RATE_HZ = 10.0
 PATH_RATE_HZ = 10.0
+#: Poses are sent in batches spanning at least this much ride time (a live block is 30 ms).
+SPATIAL_FLUSH_NS = 250_000_000
 #: Path points per /world/path/<n> and /map/path/<n> entity.
-PATH_PIECE_POINTS = 600
+PATH_PIECE_POINTS = 100
 #: Viewer queue: pipeline blocks waiting for a slow viewer before they are dropped.
 VIEWER_QUEUE_BLOCKS = 200
+VIEWER_CLOSE_S = 5.0
+#: An .rrd gathers small blocks' series for this long (or this many rows) per chunk; the
+#: viewer output sends at once.
+FILE_COALESCE_S = 1.0
+COALESCE_MAX_ROWS = 20_000
+#: How often a viewer output checks that its viewer still accepts connections.
+PROBE_EVERY_S = 5.0
 FILE_QUEUE_BLOCKS = 8
 
-#: ("columns", entity, indexes, columns) | ("static", entity, None, archetype)
+#: ("scalars", entity, {timeline: times}, values (n, k))  — per-sample series
+#: | ("columns", entity, indexes, columns) | ("static", entity, None, archetype)
 #: | ("at", entity, np.timedelta64 firmware time, archetype)
 Command = tuple[str, str, Any, Any]
 
@@ -125,23 +135,32 @@ class _Output:
 
     def __init__(self, name: str, start: Callable[[rr.RecordingStream], None], *,
                  drop: bool, max_blocks: int, say: Callable[[str], None],
-                 recording_id: str) -> None:
+                 recording_id: str, probe: Callable[[], str | None] | None = None,
+                 coalesce_s: float = 0.0) -> None:
         self.name = name
         self.rec = rr.RecordingStream(bp.APP_ID, recording_id=recording_id)
         self._start = start
-        self._drop = drop
+        self.drops = drop  # a viewer: drop what does not fit; a file: wait
         self._say = say
         self._queue: queue.Queue[list[Command] | None] = queue.Queue(max_blocks)
         self.dropped = 0
         self.sent = 0
         self.error: str | None = None
+        self._probe = probe  # is the peer still there? (the SDK drops silently when it is not)
+        # Series are gathered for coalesce_s before sending: every chunk costs the .rrd's
+        # footer manifest memory until the end, so a live file gets a few large ones.
+        self._coalesce_s = coalesce_s
+        self._pending: dict[str, list[tuple[dict[str, np.ndarray], np.ndarray]]] = {}
+        self._pending_rows = 0
+        self._last_send = time.monotonic()
+        self._next_probe = time.monotonic() + PROBE_EVERY_S
         self._thread = threading.Thread(target=self._run, name=f"rerun-{name}", daemon=True)
         self._thread.start()
 
     def submit(self, commands: list[Command]) -> None:
         if self.error is not None:
             return
-        if not self._drop:
+        if not self.drops:
             self._queue.put(commands)
             return
         try:
@@ -163,7 +182,10 @@ class _Output:
             self._start(self.rec)
             while (commands := self._queue.get()) is not None:
                 for kind, entity, a, b in commands:
-                    if kind == "columns":
+                    if kind == "scalars":
+                        self._pending.setdefault(entity, []).append((a, b))
+                        self._pending_rows += len(b)
+                    elif kind == "columns":
                         self.rec.send_columns(entity, indexes=a, columns=b)
                     elif kind == "static":
                         self.rec.log(entity, b, static=True)
@@ -171,14 +193,36 @@ class _Output:
                         self.rec.set_time(bp.FIRMWARE_TIME, duration=a)
                         self.rec.log(entity, b)
                         self.rec.reset_time()
+                if (self._pending_rows >= COALESCE_MAX_ROWS
+                        or time.monotonic() - self._last_send >= self._coalesce_s):
+                    self._send_pending()
                 self.sent += 1
+                if self._probe is not None and time.monotonic() >= self._next_probe:
+                    self._next_probe = time.monotonic() + PROBE_EVERY_S
+                    problem = self._probe()
+                    if problem:
+                        raise ConnectionError(f"it went away ({problem})")
             self._finish()
         except Exception as exc:  # the SDK raising must not take the app with it
             self.error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            self._say(f"the {self.name} failed: {self.error}")
+            self._say(f"the {self.name} stopped: {self.error}; going on without it")
             self._drain()
 
+    def _send_pending(self) -> None:
+        self._last_send = time.monotonic()
+        for entity, parts in self._pending.items():
+            for names in {tuple(times) for times, _ in parts}:
+                same = [(t, v) for t, v in parts if tuple(t) == names]
+                indexes = [_time_column(name, np.concatenate([t[name] for t, _ in same]))
+                           for name in names]
+                values = np.concatenate([v for _, v in same])
+                self.rec.send_columns(entity, indexes=indexes,
+                                      columns=rr.Scalars.columns(scalars=values))
+        self._pending = {}
+        self._pending_rows = 0
+
     def _finish(self) -> None:
+        self._send_pending()
         try:
             self.rec.flush(timeout_sec=3.0)
         except Exception as exc:
@@ -204,6 +248,9 @@ class _Track:
     piece_grade: list[float] = field(default_factory=list)
     piece_force: list[float] = field(default_factory=list)
     piece_t: list[int] = field(default_factory=list)
+    pose_t: list[np.ndarray] = field(default_factory=list)
+    pose_xyz: list[np.ndarray] = field(default_factory=list)
+    pose_quat: list[np.ndarray] = field(default_factory=list)
 
 
 class RerunSink:
@@ -224,6 +271,7 @@ class RerunSink:
         self._last_sample_ns: int | None = None
         self._last_host: np.datetime64 | None = None
         self._t0_ns = 0
+        self._last_block: RideBlock | None = None
         recording_id = str(uuid.uuid4())
         blueprint = bp.default_blueprint()
         if save is not None:
@@ -235,7 +283,7 @@ class RerunSink:
             self.outputs.append(_Output(
                 f"Rerun file {path}", lambda rec: rec.save(str(path), default_blueprint=blueprint),
                 drop=False, max_blocks=FILE_QUEUE_BLOCKS, say=self._say,
-                recording_id=recording_id))
+                recording_id=recording_id, coalesce_s=FILE_COALESCE_S))
         if viewer is not None:
             self._add_viewer(viewer, blueprint, recording_id)
 
@@ -258,7 +306,8 @@ class RerunSink:
                 return
         self.outputs.append(_Output(
             f"viewer at {url}", lambda rec: rec.connect_grpc(url, default_blueprint=blueprint),
-            drop=True, max_blocks=VIEWER_QUEUE_BLOCKS, say=self._say, recording_id=recording_id))
+            drop=True, max_blocks=VIEWER_QUEUE_BLOCKS, say=self._say, recording_id=recording_id,
+            probe=lambda: _reachable(url, 0.5)))
 
     # -- the sink -------------------------------------------------------------------------------
 
@@ -270,16 +319,20 @@ class RerunSink:
             commands += self._static()
             self._static_sent = True
         commands += self._commands(block)
+        self._last_block = block
         if commands:
             for out in self.outputs:
                 out.submit(commands)
 
     def close(self) -> None:
         tail = self._link_flush(final=True) + self._path_flush(force=True)
+        if self._last_block is not None:
+            tail += self._pose_flush(self._last_block, force=True)
         for out in self.outputs:
             if tail:
                 out.submit(tail)
-            out.close(timeout_s=30.0)
+            # a file must be finished; a viewer that is not answering is not waited for long
+            out.close(timeout_s=VIEWER_CLOSE_S if out.drops else 120.0)
 
     @property
     def dropped_blocks(self) -> int:
@@ -298,13 +351,13 @@ class RerunSink:
             lines(bp.ATTITUDE_FIRMWARE, ["roll (firmware)", "pitch (firmware)"],
                   [(250, 170, 170), (160, 190, 250)]),
             lines(bp.YAW_RATE, ["yaw rate (shadow)"], [green]),
-            lines(bp.ACCEL, ["acceleration (shadow, eq. 17)"], [red]),
-            lines(bp.ACCEL_FIRMWARE, ["acceleration (firmware)"], [(250, 170, 170)]),
-            lines(bp.SPEED, ["speed (observer)", "wheel speed"], [blue, grey]),
-            lines(bp.ASSIST_SHADOW, ["shadow command", "mass comp.", "gravity comp.",
-                                     "friction comp."], [(235, 235, 235), red, blue, green]),
-            lines(bp.ASSIST_FIRMWARE, ["firmware command"], [orange]),
-            lines(bp.ASSIST_DIFFERENCE, ["shadow − firmware"], [(170, 60, 200)]),
+            lines(bp.MOTION_SHADOW, ["acceleration (shadow, eq. 17)", "speed (observer)",
+                                     "wheel speed"], [red, blue, grey]),
+            lines(bp.MOTION_FIRMWARE, ["acceleration (firmware)", "speed (firmware)"],
+                  [(250, 170, 170), (160, 190, 250)]),
+            lines(bp.ASSIST, ["shadow command", "mass comp.", "gravity comp.", "friction comp.",
+                              "firmware command", "shadow − firmware"],
+                  [(235, 235, 235), red, blue, green, orange, (170, 60, 200)]),
             lines(bp.IMU_ACCEL, ["forward", "left", "up"], [red, green, blue]),
             lines(bp.IMU_GYRO, ["forward (roll rate)", "left", "up (yaw rate)"], [red, green, blue]),
             lines(bp.LINK_RATE, ["samples/s"], [green]),
@@ -314,15 +367,20 @@ class RerunSink:
             ("static", bp.WORLD, None, rr.ViewCoordinates.RIGHT_HAND_Z_UP),
         ]
 
+    def _time_arrays(self, block: RideBlock, time_ns: np.ndarray,
+                     host_ns: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Timeline values: firmware time since the first sample, and live the host clock."""
+        out = {bp.FIRMWARE_TIME: (np.asarray(time_ns, np.int64) - block.t0_ns)
+               .astype("timedelta64[ns]")}
+        if self.live and host_ns is not None and block.wall_from_mono_ns is not None:
+            out[bp.HOST_TIME] = (np.asarray(host_ns, np.int64) + block.wall_from_mono_ns) \
+                .astype("datetime64[ns]")
+        return out
+
     def _times(self, block: RideBlock, time_ns: np.ndarray,
                host_ns: np.ndarray | None = None) -> list[rr.TimeColumn]:
-        idx = [rr.TimeColumn(bp.FIRMWARE_TIME,
-                             duration=(np.asarray(time_ns, np.int64) - block.t0_ns)
-                             .astype("timedelta64[ns]"))]
-        if self.live and host_ns is not None and block.wall_from_mono_ns is not None:
-            idx.append(rr.TimeColumn(bp.HOST_TIME, timestamp=(
-                np.asarray(host_ns, np.int64) + block.wall_from_mono_ns).astype("datetime64[ns]")))
-        return idx
+        return [_time_column(name, values)
+                for name, values in self._time_arrays(block, time_ns, host_ns).items()]
 
     def _commands(self, block: RideBlock) -> list[Command]:
         out: list[Command] = []
@@ -330,20 +388,17 @@ class RerunSink:
         n = len(s)
         if n:
             host = s.host_ns if np.all(s.host_ns >= 0) else None
-            idx = self._times(block, s.time_ns, host)
+            times = self._time_arrays(block, s.time_ns, host)
             deg = np.degrees
 
             def scalars(entity: str, *cols: np.ndarray) -> None:
-                out.append(("columns", entity, idx,
-                            rr.Scalars.columns(scalars=np.column_stack(cols))))
+                out.append(("scalars", entity, times, np.column_stack(cols)))
 
             scalars(bp.ATTITUDE_SHADOW, deg(e.roll_rad), deg(e.pitch_rad))
             scalars(bp.YAW_RATE, deg(e.yaw_rate_radps))
-            scalars(bp.ACCEL, e.accel_mps2)
-            scalars(bp.SPEED, e.speed_mps, s.speed_mps)
-            scalars(bp.ASSIST_SHADOW, e.motor_force_N, e.mass_N, e.gravity_N, e.friction_N)
-            scalars(bp.ASSIST_FIRMWARE, s.fw_motor_force_N)
-            scalars(bp.ASSIST_DIFFERENCE, e.motor_force_N - s.fw_motor_force_N)
+            scalars(bp.MOTION_SHADOW, e.accel_mps2, e.speed_mps, s.speed_mps)
+            scalars(bp.ASSIST, e.motor_force_N, e.mass_N, e.gravity_N, e.friction_N,
+                    s.fw_motor_force_N, e.motor_force_N - s.fw_motor_force_N)
             scalars(bp.IMU_ACCEL, s.accel_mps2)
             scalars(bp.IMU_GYRO, deg(s.gyro_radps))
             self._last_sample_ns = int(s.time_ns[-1])
@@ -353,11 +408,11 @@ class RerunSink:
             out += self._poses(block)
         fw = block.firmware
         if len(fw):
-            idx = self._times(block, fw.time_ns)
-            out.append(("columns", bp.ATTITUDE_FIRMWARE, idx, rr.Scalars.columns(
-                scalars=np.column_stack([np.degrees(fw.roll_rad), np.degrees(fw.pitch_rad)]))))
-            out.append(("columns", bp.ACCEL_FIRMWARE, idx,
-                        rr.Scalars.columns(scalars=fw.accel_mps2[:, None])))
+            times = self._time_arrays(block, fw.time_ns)
+            out.append(("scalars", bp.ATTITUDE_FIRMWARE, times,
+                        np.column_stack([np.degrees(fw.roll_rad), np.degrees(fw.pitch_rad)])))
+            out.append(("scalars", bp.MOTION_FIRMWARE, times,
+                        np.column_stack([fw.accel_mps2, fw.v_mps])))
         if block.logs:
             t = np.array([m.time_us * 1000 for m in block.logs], np.int64)
             out.append(("columns", bp.LOG_FIRMWARE, self._times(block, t), rr.TextLog.columns(
@@ -443,15 +498,12 @@ class RerunSink:
             step * cp * np.cos(heading), step * cp * np.sin(heading), step * np.sin(e.pitch_rad),
         ]), axis=0)
         tr.heading, tr.pos, tr.last_ns = float(heading[-1]), xyz[-1].copy(), int(t[-1])
-        out: list[Command] = []
         pose = _decimate(t, tr, "next_pose_ns", POSE_RATE_HZ)
         if pose.size:
-            quat = _quaternions(e.roll_rad[pose], e.pitch_rad[pose], heading[pose])
-            out.append(("columns", bp.BIKE, self._times(block, t[pose], None),
-                        rr.Transform3D.columns(translation=xyz[pose], quaternion=quat)))
-            out.append(("columns", bp.MAP_BIKE, self._times(block, t[pose], None),
-                        rr.Points2D.columns(positions=_map_xy(xyz[pose]),
-                                            radii=np.full(pose.size, 2.0, np.float32))))
+            tr.pose_t.append(t[pose])
+            tr.pose_xyz.append(xyz[pose])
+            tr.pose_quat.append(_quaternions(e.roll_rad[pose], e.pitch_rad[pose], heading[pose]))
+        out = self._pose_flush(block, force=False)
         path = _decimate(t, tr, "next_path_ns", PATH_RATE_HZ)
         for i in path.tolist():
             tr.piece_xyz.append(xyz[i])
@@ -461,6 +513,23 @@ class RerunSink:
         self._t0_ns = block.t0_ns
         out += self._path_flush(force=False)
         return out
+
+    def _pose_flush(self, block: RideBlock, *, force: bool) -> list[Command]:
+        """Send the pending poses once they span SPATIAL_FLUSH_NS (live blocks are short)."""
+        tr = self._track
+        if not tr.pose_t:
+            return []
+        t = np.concatenate(tr.pose_t)
+        if not force and t[-1] - t[0] < SPATIAL_FLUSH_NS:
+            return []
+        xyz, quat = np.concatenate(tr.pose_xyz), np.concatenate(tr.pose_quat)
+        tr.pose_t, tr.pose_xyz, tr.pose_quat = [], [], []
+        idx = self._times(block, t, None)
+        return [
+            ("columns", bp.BIKE, idx, rr.Transform3D.columns(translation=xyz, quaternion=quat)),
+            ("columns", bp.MAP_BIKE, idx, rr.Points2D.columns(
+                positions=_map_xy(xyz), radii=np.full(len(t), 2.0, np.float32))),
+        ]
 
     def _path_flush(self, *, force: bool) -> list[Command]:
         tr = self._track
@@ -484,6 +553,13 @@ class RerunSink:
             if force:
                 break
         return out
+
+
+def _time_column(name: str, values: np.ndarray) -> rr.TimeColumn:
+    """timedelta64 → a duration timeline, datetime64 → a timestamp timeline (exact ns)."""
+    if values.dtype.kind == "m":
+        return rr.TimeColumn(name, duration=values)
+    return rr.TimeColumn(name, timestamp=values)
 
 
 def _decimate(t: np.ndarray, track: _Track, attr: str, rate_hz: float) -> np.ndarray:
