@@ -22,13 +22,14 @@ from typing import TextIO
 import numpy as np
 
 from ebike_viz.config import Config
-from ebike_viz.observer import ShadowObserver
+from ebike_viz.observer import Estimates
+from ebike_viz.pipeline import run_pipeline
+from ebike_viz.ride import RideBlock
 from ebike_viz.sim.errors import SimulationError
 from ebike_viz.sim.truth import Truth, read_truth_csv
+from ebike_viz.sources import ReplaySource
 from firmware_bridge.errors import RecordingError
-from firmware_bridge.recording import open_source
 from firmware_bridge.samples import EstimateSamples, SensorSamples
-from firmware_bridge.stream import TelemetryStream
 
 DEFAULT_SKIP_S = 5.0
 WRAP_US = 1 << 32
@@ -103,26 +104,37 @@ class Evaluation:
 @dataclass(frozen=True, slots=True)
 class Replay:
     samples: SensorSamples
+    shadow: Estimates
     estimates: EstimateSamples
     counters: dict[str, int]
 
 
+class _Collect:
+    """A pipeline sink that keeps every block (evaluate needs the whole ride at once)."""
+
+    def __init__(self) -> None:
+        self.blocks: list[RideBlock] = []
+
+    def write(self, block: RideBlock) -> None:
+        self.blocks.append(block)
+
+    def close(self) -> None:
+        pass
+
+
 def replay(path: str | Path, *, config: Config) -> Replay:
-    """Decode a recording or raw capture through the bridge, as ``ebike-viz replay`` would."""
+    """The ride through the same pipeline as ``ebike-viz replay`` (decoder and observer)."""
+    collect = _Collect()
     try:
-        source = open_source(path)
-        stream = TelemetryStream(mount=config.imu_mount)
-        samples, estimates = [], []
-        for block in source.iter_blocks():
-            tel = stream.feed_chunks(block.data(), block.host_mono_ns())
-            samples.append(tel.samples)
-            estimates.append(tel.estimates)
+        summary = run_pipeline(ReplaySource(path), config=config, sinks=[collect])
     except RecordingError as exc:
         raise EvaluationError(str(exc)) from None
-    stream.flush()
-    sensor = SensorSamples.concat(samples)
-    est = EstimateSamples.concat(estimates) if estimates else None
-    return Replay(sensor, est, stream.counters.as_dict())
+    blocks = [b for b in collect.blocks if len(b)]
+    samples = SensorSamples.concat([b.samples for b in blocks])
+    shadow = Estimates.concat([b.shadow for b in blocks]) if blocks else None
+    firmware = [b.firmware for b in collect.blocks if len(b.firmware)]
+    estimates = EstimateSamples.concat(firmware) if firmware else None
+    return Replay(samples, shadow, estimates, summary.counters)
 
 
 def evaluate_recording(
@@ -141,7 +153,7 @@ def evaluate_recording(
     samples = rec.samples
     if len(samples) == 0:
         raise EvaluationError(f"{recording} holds no SENSOR samples to evaluate")
-    est = ShadowObserver(config).process(samples)
+    est = rec.shadow
     rec_us = samples.time_ns // 1000
     row, aligned_on = align(rec_us, table)
     matched = row >= 0

@@ -170,6 +170,10 @@ class Estimates:
     def select(self, index: np.ndarray | slice) -> Estimates:
         return Estimates(*(getattr(self, f.name)[index] for f in fields(self)))
 
+    @classmethod
+    def concat(cls, parts: list[Estimates]) -> Estimates:
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+
 
 @dataclass(slots=True)
 class _Held:
