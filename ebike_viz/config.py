@@ -30,6 +30,7 @@ an unknown key, a wrong type or a physically impossible value is a
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -141,36 +142,57 @@ def config_from_dict(data: dict[str, Any]) -> Config:
             raise ConfigError(
                 f"unknown config section [{name}]; known: {', '.join(f'[{s}]' for s in sections)}"
             )
-        if not isinstance(table, dict):
-            raise ConfigError(f"config [{name}] must be a table of keys")
-        kwargs[name] = _section(name, type(getattr(defaults, name)), table)
+        kwargs[name] = typed_table(type(getattr(defaults, name)), table, name)
     config = dataclasses.replace(defaults, **kwargs)
     validate(config)
     return config
 
 
-def _section(name: str, cls: type, table: dict[str, Any]) -> Any:
-    known = {f.name: f for f in dataclasses.fields(cls)}
+def typed_table(
+    cls: type, table: Any, section: str, *, error: type[ValueError] = ConfigError,
+    source: str = "",
+) -> Any:
+    """Build the dataclass ``cls`` from a TOML table, checking every key against its default.
+
+    An unknown key or a value of the wrong type (bool, integer, number, string,
+    list of numbers) raises ``error`` naming ``section.key`` (after ``source: ``
+    when given).  Used for the configuration and the simulator's scenarios.
+    """
+    prefix = f"{source}: " if source else ""
+    if not isinstance(table, dict):
+        raise error(f"{prefix}[{section}] must be a table of keys")
+    known = {f.name for f in dataclasses.fields(cls)}
+    defaults = cls()
     values: dict[str, Any] = {}
     for key, value in table.items():
+        where = f"{prefix}{section}.{key}"
         if key not in known:
-            raise ConfigError(
-                f"unknown config key {name}.{key}; known keys in [{name}]: {', '.join(known)}"
-            )
-        default = getattr(cls(), key)
+            raise error(f"{prefix}unknown key {section}.{key}; known keys in [{section}]: "
+                        f"{', '.join(sorted(known))}")
+        default = getattr(defaults, key)
         if isinstance(default, bool):
             if not isinstance(value, bool):
-                raise ConfigError(f"config key {name}.{key} must be true or false, not {value!r}")
-        elif isinstance(default, float):
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(f"config key {name}.{key} must be a number, not {value!r}")
-            value = float(value)
-            if value != value or value in (float("inf"), float("-inf")):
-                raise ConfigError(f"config key {name}.{key} must be a finite number")
-        elif isinstance(default, str) and not isinstance(value, str):
-            raise ConfigError(f"config key {name}.{key} must be a string, not {value!r}")
+                raise error(f"{where} must be true or false, not {value!r}")
+        elif isinstance(default, str):
+            if not isinstance(value, str):
+                raise error(f"{where} must be a string, not {value!r}")
+        elif isinstance(default, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise error(f"{where} must be an integer, not {value!r}")
+        elif isinstance(default, tuple):
+            if not isinstance(value, list) or len(value) != len(default):
+                raise error(f"{where} must be a list of {len(default)} numbers")
+            value = tuple(_finite(v, where, error) for v in value)
+        else:
+            value = _finite(value, where, error)
         values[key] = value
     return cls(**values)
+
+
+def _finite(value: Any, where: str, error: type[ValueError]) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise error(f"{where} must be a finite number, not {value!r}")
+    return float(value)
 
 
 def validate(config: Config) -> None:

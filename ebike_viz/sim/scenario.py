@@ -8,7 +8,6 @@ built-in name or a path and validates every key, naming the bad one in a
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -18,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ebike_viz.config import typed_table
 from ebike_viz.sim.errors import ScenarioError
 from ebike_viz.sim.route import Route, Segment
 
@@ -255,28 +255,7 @@ def _prev_grade(segments: list[Segment]) -> float:
 
 
 def _table(cls: type, table: Any, section: str, source: str) -> Any:
-    if not isinstance(table, dict):
-        raise ScenarioError(f"{source}: [{section}] must be a table")
-    known = {f.name: f for f in dataclasses.fields(cls)}
-    values: dict[str, Any] = {}
-    for key, value in table.items():
-        if key not in known:
-            raise ScenarioError(
-                f"{source}: unknown key {section}.{key}; known: {', '.join(known)}"
-            )
-        default = getattr(cls(), key)
-        where = f"{source}: {section}.{key}"
-        if isinstance(default, tuple):
-            if not isinstance(value, list) or len(value) != len(default):
-                raise ScenarioError(f"{where} must be a list of {len(default)} numbers")
-            value = tuple(_number(v, where) for v in value)
-        elif isinstance(default, int) and not isinstance(default, bool):
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise ScenarioError(f"{where} must be an integer, not {value!r}")
-        else:
-            value = _number(value, where)
-        values[key] = value
-    return cls(**values)
+    return typed_table(cls, table, section, error=ScenarioError, source=source)
 
 
 def _check_models(rider: RiderModel, vehicle: VehicleModel, sensors: SensorModel, source: str) -> None:
