@@ -244,19 +244,13 @@ COMMANDS = {
 
 
 def _expected_errors() -> tuple[type[BaseException], ...]:
+    """Errors that mean bad input, not a bug.  A command's own errors can only have been
+    raised if its module was imported, so nothing is imported here just to catch them."""
     errors: list[type[BaseException]] = [BridgeError, ConfigError, UsageError]
-    try:
-        from ebike_viz.sim.errors import SimulationError
-
-        errors.append(SimulationError)
-    except ImportError:  # pragma: no cover
-        pass
-    try:
-        from ebike_viz.evaluate import EvaluationError
-
-        errors.append(EvaluationError)
-    except ImportError:  # pragma: no cover
-        pass
+    for module, name in (("ebike_viz.sim.errors", "SimulationError"),
+                         ("ebike_viz.evaluate", "EvaluationError")):
+        if module in sys.modules:
+            errors.append(getattr(sys.modules[module], name))
     return tuple(errors)
 
 
