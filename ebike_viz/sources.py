@@ -25,10 +25,11 @@ from firmware_bridge.transport import DEFAULT_BAUDRATE, LinkEvent, LiveLink, Raw
 
 log = logging.getLogger(__name__)
 
-#: How often a live source hands what arrived to the pipeline: each hand-over costs a
-#: fixed amount of numpy/Rerun work, so fewer, larger ones keep the app near 20 % of a
-#: core at 1000 samples/s while the oldest byte still reaches the viewer within ~45 ms.
-LIVE_CADENCE_S = 0.04
+#: How often a live source hands what arrived to the pipeline.  Each hand-over costs a
+#: fixed amount of numpy and Rerun work, so fewer, larger blocks keep the whole app under
+#: 20 % of a core at 1000 samples/s, while the oldest byte of a block still reaches the
+#: logging call within about 35 ms (benchmarks/bench_live.py).
+LIVE_CADENCE_S = 0.03
 
 
 @dataclass(frozen=True, slots=True)
