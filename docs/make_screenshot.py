@@ -43,7 +43,7 @@ def wait_port(port: int, timeout_s: float = 30.0) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rrd", type=Path, help="recording to show (default: replay recordings/paper.mcap)")
-    ap.add_argument("--at", type=float, default=72.0, help="firmware time to show, s (default 72)")
+    ap.add_argument("--at", type=float, default=100.0, help="firmware time to show, s (default 100)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "screenshot.png")
     args = ap.parse_args()
 

@@ -462,20 +462,27 @@ class RerunSink:
             else:
                 self._link_acc = self._link_acc + acc
             start = k + 1
-        return self._link_rows(block.t0_ns, rows)
+        return self._link_rows(rows)
 
     def _link_flush(self, *, final: bool) -> list[Command]:
-        if self._link_second is None or not final:
+        """The ride's last, partial second: samples/s over the part it covers (so the rate
+        does not seem to collapse at the end); lost and bad frames as counted."""
+        if self._link_second is None or not final or self._last_sample_ns is None:
             return []
-        rows = [(self._link_second, self._link_acc)]
+        acc, sec = self._link_acc, self._link_second
         self._link_second = None
-        return self._link_rows(0, rows, relative=True)
+        count = acc[0]
+        covered_ns = (self._last_sample_ns - self._t0_ns) - sec * 1_000_000_000
+        if count < 2 or covered_ns <= 0:
+            return []
+        covered_s = covered_ns * 1e-9 * count / (count - 1)  # n samples span n − 1 intervals
+        rate = np.array([count / min(covered_s, 1.0), acc[1], acc[2]])
+        return self._link_rows([(sec, rate)])
 
-    def _link_rows(self, t0_ns: int, rows: list[tuple[int, np.ndarray]], *,
-                   relative: bool = False) -> list[Command]:
+    def _link_rows(self, rows: list[tuple[int, np.ndarray]]) -> list[Command]:
         if not rows:
             return []
-        # one row per completed second, stamped at its end
+        # one row per second, stamped at its end
         t = np.array([(sec + 1) * 1_000_000_000 for sec, _ in rows], np.int64)
         idx = [rr.TimeColumn(bp.FIRMWARE_TIME, duration=t.astype("timedelta64[ns]"))]
         acc = np.array([a for _, a in rows], float)
