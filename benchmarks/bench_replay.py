@@ -88,7 +88,7 @@ def main() -> None:
                               env=env, check=True)
         total = time.perf_counter() - t0
         wall, peak = (float(x) for x in proc.stderr.split("BENCH ")[1].split())
-        print(f"ebike-viz {' '.join(cmd[:1] + ['CAPTURE'] + cmd[2:5])} X.rrd --csv X.csv")
+        print(f"ebike-viz {' '.join([*cmd[:1], 'CAPTURE', *cmd[2:5]])} X.rrd --csv X.csv")
         print(f"  command: {wall:.2f} s ({ride_s / wall:.0f}x real time), "
               f"process with start-up {total:.2f} s ({ride_s / total:.0f}x), "
               f"peak memory {peak:.0f} MB")

@@ -13,7 +13,6 @@ at the next 0x00.
 from __future__ import annotations
 
 import binascii
-import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np

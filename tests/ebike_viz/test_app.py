@@ -82,7 +82,7 @@ def test_rrd_rows_and_values_match_the_csv(replayed):
         bp.IMU_GYRO: ["gyro_fwd_dps", "gyro_left_dps", "gyro_up_dps"],
     }
     for entity, columns in checks.items():
-        t, values = rrd.scalars(entity)
+        _t, values = rrd.scalars(entity)
         assert values.shape == (n, len(columns)), entity
         for i, col in enumerate(columns):
             np.testing.assert_allclose(values[:, i], table[col], rtol=0, atol=5.1e-7,
