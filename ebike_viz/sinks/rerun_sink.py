@@ -58,7 +58,8 @@ COALESCE_MAX_ROWS = 20_000
 PROBE_EVERY_S = 5.0
 FILE_QUEUE_BLOCKS = 8
 
-#: ("scalars", entity, {timeline: times}, values (n, k))  — per-sample series
+#: ("batch", entity, {timeline: times}, (archetype, {field: values}))  — rows that an
+#: output may gather with the next ones before sending (series, poses, link health)
 #: | ("columns", entity, indexes, columns) | ("static", entity, None, archetype)
 #: | ("at", entity, np.timedelta64 firmware time, archetype)
 Command = tuple[str, str, Any, Any]
@@ -150,7 +151,7 @@ class _Output:
         # Series are gathered for coalesce_s before sending: every chunk costs the .rrd's
         # footer manifest memory until the end, so a live file gets a few large ones.
         self._coalesce_s = coalesce_s
-        self._pending: dict[str, list[tuple[dict[str, np.ndarray], np.ndarray]]] = {}
+        self._pending: dict[tuple, list[tuple[dict[str, np.ndarray], dict[str, np.ndarray]]]] = {}
         self._pending_rows = 0
         self._last_send = time.monotonic()
         self._next_probe = time.monotonic() + PROBE_EVERY_S
@@ -182,9 +183,11 @@ class _Output:
             self._start(self.rec)
             while (commands := self._queue.get()) is not None:
                 for kind, entity, a, b in commands:
-                    if kind == "scalars":
-                        self._pending.setdefault(entity, []).append((a, b))
-                        self._pending_rows += len(b)
+                    if kind == "batch":
+                        archetype, values = b
+                        key = (entity, archetype, tuple(a), tuple(values))
+                        self._pending.setdefault(key, []).append((a, values))
+                        self._pending_rows += len(next(iter(a.values())))
                     elif kind == "columns":
                         self.rec.send_columns(entity, indexes=a, columns=b)
                     elif kind == "static":
@@ -210,14 +213,11 @@ class _Output:
 
     def _send_pending(self) -> None:
         self._last_send = time.monotonic()
-        for entity, parts in self._pending.items():
-            for names in {tuple(times) for times, _ in parts}:
-                same = [(t, v) for t, v in parts if tuple(t) == names]
-                indexes = [_time_column(name, np.concatenate([t[name] for t, _ in same]))
-                           for name in names]
-                values = np.concatenate([v for _, v in same])
-                self.rec.send_columns(entity, indexes=indexes,
-                                      columns=rr.Scalars.columns(scalars=values))
+        for (entity, archetype, timelines, names), parts in self._pending.items():
+            indexes = [_time_column(t, np.concatenate([times[t] for times, _ in parts]))
+                       for t in timelines]
+            fields = {n: np.concatenate([values[n] for _, values in parts]) for n in names}
+            self.rec.send_columns(entity, indexes=indexes, columns=archetype.columns(**fields))
         self._pending = {}
         self._pending_rows = 0
 
@@ -392,7 +392,7 @@ class RerunSink:
             deg = np.degrees
 
             def scalars(entity: str, *cols: np.ndarray) -> None:
-                out.append(("scalars", entity, times, np.column_stack(cols)))
+                out.append(_batch(entity, times, rr.Scalars, scalars=np.column_stack(cols)))
 
             scalars(bp.ATTITUDE_SHADOW, deg(e.roll_rad), deg(e.pitch_rad))
             scalars(bp.YAW_RATE, deg(e.yaw_rate_radps))
@@ -409,10 +409,10 @@ class RerunSink:
         fw = block.firmware
         if len(fw):
             times = self._time_arrays(block, fw.time_ns)
-            out.append(("scalars", bp.ATTITUDE_FIRMWARE, times,
-                        np.column_stack([np.degrees(fw.roll_rad), np.degrees(fw.pitch_rad)])))
-            out.append(("scalars", bp.MOTION_FIRMWARE, times,
-                        np.column_stack([fw.accel_mps2, fw.v_mps])))
+            out.append(_batch(bp.ATTITUDE_FIRMWARE, times, rr.Scalars, scalars=np.column_stack(
+                [np.degrees(fw.roll_rad), np.degrees(fw.pitch_rad)])))
+            out.append(_batch(bp.MOTION_FIRMWARE, times, rr.Scalars,
+                              scalars=np.column_stack([fw.accel_mps2, fw.v_mps])))
         if block.logs:
             t = np.array([m.time_us * 1000 for m in block.logs], np.int64)
             out.append(("columns", bp.LOG_FIRMWARE, self._times(block, t), rr.TextLog.columns(
@@ -484,11 +484,11 @@ class RerunSink:
             return []
         # one row per second, stamped at its end
         t = np.array([(sec + 1) * 1_000_000_000 for sec, _ in rows], np.int64)
-        idx = [rr.TimeColumn(bp.FIRMWARE_TIME, duration=t.astype("timedelta64[ns]"))]
+        times = {bp.FIRMWARE_TIME: t.astype("timedelta64[ns]")}
         acc = np.array([a for _, a in rows], float)
         return [
-            ("columns", bp.LINK_RATE, idx, rr.Scalars.columns(scalars=acc[:, :1])),
-            ("columns", bp.LINK_ERRORS, idx, rr.Scalars.columns(scalars=acc[:, 1:])),
+            _batch(bp.LINK_RATE, times, rr.Scalars, scalars=acc[:, :1]),
+            _batch(bp.LINK_ERRORS, times, rr.Scalars, scalars=acc[:, 1:]),
         ]
 
     def _poses(self, block: RideBlock) -> list[Command]:
@@ -531,11 +531,11 @@ class RerunSink:
             return []
         xyz, quat = np.concatenate(tr.pose_xyz), np.concatenate(tr.pose_quat)
         tr.pose_t, tr.pose_xyz, tr.pose_quat = [], [], []
-        idx = self._times(block, t, None)
+        times = self._time_arrays(block, t, None)
         return [
-            ("columns", bp.BIKE, idx, rr.Transform3D.columns(translation=xyz, quaternion=quat)),
-            ("columns", bp.MAP_BIKE, idx, rr.Points2D.columns(
-                positions=_map_xy(xyz), radii=np.full(len(t), 2.0, np.float32))),
+            _batch(bp.BIKE, times, rr.Transform3D, translation=xyz, quaternion=quat),
+            _batch(bp.MAP_BIKE, times, rr.Points2D, positions=_map_xy(xyz),
+                   radii=np.full(len(t), 2.0, np.float32)),
         ]
 
     def _path_flush(self, *, force: bool) -> list[Command]:
@@ -560,6 +560,12 @@ class RerunSink:
             if force:
                 break
         return out
+
+
+def _batch(entity: str, times: dict[str, np.ndarray], archetype: type,
+           **fields: np.ndarray) -> Command:
+    """Rows of ``archetype`` (its ``columns(**fields)``) that an output may gather."""
+    return ("batch", entity, times, (archetype, fields))
 
 
 def _time_column(name: str, values: np.ndarray) -> rr.TimeColumn:
