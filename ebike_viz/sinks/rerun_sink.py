@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
 import queue
 import shutil
 import socket
 import subprocess
+import tempfile
 import threading
 import time
 import uuid
@@ -112,21 +112,26 @@ def spawn_viewer(port: int, *, timeout_s: float = 8.0) -> tuple[subprocess.Popen
     exe = rerun_executable()
     if exe is None:
         return None, "the Rerun viewer program was not found (pip install rerun-sdk)"
-    proc = subprocess.Popen(
-        [exe, "--port", str(port), "--bind", "127.0.0.1", "--memory-limit", "25%",
-         "--expect-data-soon"],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-    )
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            err = (proc.stderr.read() or b"").decode(errors="replace").strip().splitlines()
-            why = next((line for line in reversed(err) if line.strip()), "")
-            hint = " (no display?)" if not os.environ.get("DISPLAY") and os.name == "posix" else ""
-            return None, f"the Rerun viewer exited at start{hint}: {why[-160:]}".rstrip(": ")
-        if _reachable(viewer_url(port), 0.2) is None:
-            return proc, ""
-        time.sleep(0.1)
+    # stderr to a file, not a pipe: a long-lived viewer must never block on a full pipe;
+    # the child keeps its own descriptor when ours closes
+    with tempfile.TemporaryFile() as log_file:
+        proc = subprocess.Popen(
+            [exe, "--port", str(port), "--bind", "127.0.0.1", "--memory-limit", "25%",
+             "--expect-data-soon"],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=log_file,
+        )
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                log_file.seek(0)
+                err = log_file.read().decode(errors="replace").strip().splitlines()
+                why = next((line for line in reversed(err) if line.strip()), "")
+                if "DISPLAY" in why:
+                    why = "there is no display (DISPLAY / WAYLAND_DISPLAY not set)"
+                return None, f"the Rerun viewer could not start: {why[-160:]}".rstrip(": ")
+            if _reachable(viewer_url(port), 0.2) is None:
+                return proc, ""
+            time.sleep(0.1)
     proc.terminate()
     return None, f"the Rerun viewer did not start listening on port {port} within {timeout_s:.0f} s"
 

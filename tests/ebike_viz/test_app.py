@@ -380,3 +380,20 @@ def test_a_viewer_that_dies_mid_ride_is_reported_once(tmp_path, monkeypatch):
     summary = run_pipeline(ReplaySource(PAPER), config=Config(), sinks=[sink], speed=30.0)
     assert Rrd(tmp_path / "z.rrd").rows(bp.ATTITUDE_SHADOW) == summary.samples
     assert len([s for s in said if "viewer" in s]) == 1, said
+
+
+def test_a_viewer_that_cannot_start_is_reported_once_and_the_replay_goes_on(tmp_path, monkeypatch):
+    from ebike_viz.sinks import rerun_sink
+
+    fake = tmp_path / "rerun"
+    fake.write_text("#!/bin/sh\necho 'winit: neither WAYLAND_DISPLAY nor DISPLAY is set.' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(rerun_sink, "rerun_executable", lambda: str(fake))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    said: list[str] = []
+    sink = RerunSink(viewer=ViewerTarget(spawn=True, port=port), say=said.append)
+    summary = run_pipeline(ReplaySource(PAPER), config=Config(), sinks=[sink])
+    assert summary.samples == 11001
+    assert len(said) == 1 and "no display" in said[0] and "--save" in said[0]
