@@ -212,10 +212,12 @@ def run_pipeline(
             counters=stream.counters.as_dict(),
             wall_from_mono_ns=state.wall_from_mono,
         )
-        state.note(block)
         for part in _slices(block, int(PACE_SLICE_S * speed * 1e9)) if pacer else [block]:
             if pacer and len(part):
+                if stop.is_set():
+                    break  # a paced replay stops at once, mid-block
                 pacer.wait_until(int(part.samples.time_ns[-1]))
+            state.note(part)
             for sink in guarded:
                 sink.write(part)
             if on_block is not None:
@@ -237,7 +239,9 @@ def run_pipeline(
             if stop.is_set() or (duration_s is not None
                                  and time.monotonic() - started >= duration_s):
                 summary.stopped_by_user = stop.is_set()
-                source.stop()
+                if not source.live:
+                    break  # a file has nothing in flight: stop reading it here
+                source.stop()  # a port: what was already read still comes through
     finally:
         tail = stream.flush()
         if tail and not source.live:

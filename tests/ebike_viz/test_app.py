@@ -397,3 +397,22 @@ def test_a_viewer_that_cannot_start_is_reported_once_and_the_replay_goes_on(tmp_
     summary = run_pipeline(ReplaySource(PAPER), config=Config(), sinks=[sink])
     assert summary.samples == 11001
     assert len(said) == 1 and "no display" in said[0] and "--save" in said[0]
+
+
+def test_stopping_a_replay_keeps_what_was_written(tmp_path):
+    stop = threading.Event()
+    seen: list[int] = []
+
+    def on_block(block) -> None:
+        seen.append(len(block))
+        if sum(seen) > 2000:
+            stop.set()
+
+    out = tmp_path / "part.csv"
+    from ebike_viz.sinks.csv_sink import CsvSink
+
+    summary = run_pipeline(ReplaySource(PAPER), config=Config(), sinks=[CsvSink(out)],
+                           speed=200.0, stop=stop, on_block=on_block)
+    assert summary.stopped_by_user
+    assert 2000 < summary.samples < 11001
+    assert len(out.read_text().splitlines()) == summary.samples + 1
