@@ -56,7 +56,7 @@ FILE_COALESCE_S = 1.0
 COALESCE_MAX_ROWS = 20_000
 #: How often a viewer output checks that its viewer still accepts connections.
 PROBE_EVERY_S = 5.0
-FILE_QUEUE_BLOCKS = 8
+FILE_QUEUE_BLOCKS = 3
 
 #: ("batch", entity, {timeline: times}, (archetype, {field: values}))  — rows that an
 #: output may gather with the next ones before sending (series, poses, link health)
