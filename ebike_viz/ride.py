@@ -18,12 +18,6 @@ from ebike_viz.observer import Estimates
 from firmware_bridge.framing import TimedMessage
 from firmware_bridge.samples import EstimateSamples, SensorSamples
 
-#: The first columns of the CSV export, in order (the truth CSV of the simulator shares them).
-PRIMARY_COLUMNS = (
-    "t_s", "roll_deg", "pitch_deg", "yaw_rate_dps", "accel_mps2", "speed_mps", "motor_force_N",
-    "fw_motor_force_N",
-)
-
 
 @dataclass(frozen=True, slots=True)
 class RideEvent:
@@ -97,23 +91,18 @@ def sample_columns(block: RideBlock) -> dict[str, np.ndarray]:
 
 def match_firmware_estimates(
     samples: SensorSamples, firmware: EstimateSamples
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Firmware roll and pitch for each sample (same t_us), NaN where none arrived.
-
-    Returns ``(roll, pitch, matched)`` with ``matched`` the ESTIMATE rows used.
-    """
+) -> tuple[np.ndarray, np.ndarray]:
+    """Firmware roll and pitch for each sample (same t_us), NaN where none arrived."""
     n = len(samples)
     roll = np.full(n, np.nan)
     pitch = np.full(n, np.nan)
-    used = np.zeros(len(firmware), bool)
     if n and len(firmware):
         idx = np.searchsorted(samples.time_ns, firmware.time_ns)
         ok = idx < n
         ok[ok] = samples.time_ns[idx[ok]] == firmware.time_ns[ok]
         roll[idx[ok]] = firmware.roll_rad[ok]
         pitch[idx[ok]] = firmware.pitch_rad[ok]
-        used = ok
-    return roll, pitch, used
+    return roll, pitch
 
 
 class EstimateAligner:
@@ -145,7 +134,7 @@ class EstimateAligner:
             k = int(np.searchsorted(pending.time_ns, cutoff, side="right"))
         released = pending.select(slice(0, k))
         held = pending.select(slice(k, None))
-        roll, pitch, _ = match_firmware_estimates(released, est)
+        roll, pitch = match_firmware_estimates(released, est)
         self._samples = [held] if len(held) else []
         if k and len(est):
             keep = est.time_ns > released.time_ns[-1]
