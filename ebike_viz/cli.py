@@ -227,6 +227,9 @@ def cmd_inspect(args: argparse.Namespace, config: Config) -> int:
     if problem:
         _say(problem)
         return EXIT_BAD_INPUT
+    if result.damage:  # a recording cut short (kill -9, power cut): readable up to there
+        _say(f"note: {result.path.name} is {result.integrity}: {result.damage}; "
+             "everything before it is intact")
     return 0
 
 

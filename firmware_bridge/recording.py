@@ -464,7 +464,7 @@ class Source:
         if damage is not None:
             self.integrity, self.damage = damage
             self.damage_offset = end
-            log.warning("%s: %s", self.path, self.damage)
+            log.info("%s: %s", self.path, self.damage)  # the caller tells the user (Source.damage)
 
     def _take(self, opcode: int, body: bytes, state: _ScanState) -> None:
         """Add one record's content to ``state``."""
