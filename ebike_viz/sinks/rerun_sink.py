@@ -45,6 +45,11 @@ POSE_RATE_HZ = 10.0
 PATH_RATE_HZ = 10.0
 #: Poses are sent in batches spanning at least this much ride time (a live block is 30 ms).
 SPATIAL_FLUSH_NS = 250_000_000
+#: Sizes of the path and the bike marker in UI points (negative radii in Rerun): they stay
+#: readable whether the ride is 5 m or 50 km long.
+PATH_3D_PT = rr.components.Radius.ui_points(1.5)
+MAP_PATH_PT = rr.components.Radius.ui_points(2.0)
+BIKE_MARKER_PT = rr.components.Radius.ui_points(5.0)
 #: Path points per /world/path/<n> and /map/path/<n> entity.
 PATH_PIECE_POINTS = 100
 #: Viewer queue: pipeline blocks waiting for a slow viewer before they are dropped.
@@ -540,7 +545,7 @@ class RerunSink:
         return [
             _batch(bp.BIKE, times, rr.Transform3D, translation=xyz, quaternion=quat),
             _batch(bp.MAP_BIKE, times, rr.Points2D, positions=_map_xy(xyz),
-                   radii=np.full(len(t), 2.0, np.float32)),
+                   radii=np.full(len(t), BIKE_MARKER_PT, np.float32)),
         ]
 
     def _path_flush(self, *, force: bool) -> list[Command]:
@@ -555,9 +560,10 @@ class RerunSink:
             at = np.timedelta64(t_first - self._t0_ns, "ns")
             name = f"{tr.piece:05d}"
             out.append(("at", f"{bp.PATH_3D}/{name}", at, rr.LineStrips3D(
-                [xyz], colors=[_grade_color(float(np.mean(grade)))], radii=[0.15])))
+                [xyz], colors=[_grade_color(float(np.mean(grade)))], radii=[PATH_3D_PT])))
             out.append(("at", f"{bp.MAP_PATH}/{name}", at, rr.Points2D(
-                _map_xy(xyz), colors=_force_colors(force_n), radii=np.full(k, 1.2, np.float32))))
+                _map_xy(xyz), colors=_force_colors(force_n),
+                radii=np.full(k, MAP_PATH_PT, np.float32))))
             tr.piece += 1
             # keep the last point so consecutive pieces join
             del tr.piece_xyz[: k - 1], tr.piece_grade[: k - 1], tr.piece_force[: k - 1], \
