@@ -31,8 +31,6 @@ from ebike_viz.assist import assist_command
 from ebike_viz.config import Config
 from ebike_viz.frames import paper_accel, paper_gyro, roll_pitch_from_gravity, yaw_rate
 
-#: State names, in order (paper's x1..x5).
-STATE_NAMES = ("g_s1", "g_s2", "g_s3", "a_lpf", "v")
 #: R of section IV: the restructured output rows acting on [x3, x4, x5].
 R_MATRIX = np.array([[1.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
 #: Keep |e^{λτ}| within e^±30 inside one cumulative-product block.

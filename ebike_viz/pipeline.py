@@ -195,7 +195,8 @@ def run_pipeline(
 
     def emit(tel: Telemetry, events: list[RideEvent], *, flush: bool = False) -> None:
         samples, fw_roll, fw_pitch = aligner.push(tel.samples, tel.estimates, flush=flush)
-        if not (len(samples) or len(tel.estimates) or tel.logs or tel.hellos or events):
+        if not (len(samples) or len(tel.estimates) or tel.logs or tel.hellos or events
+                or tel.reboot_times_ns):
             return
         if state.t0_ns is None and len(samples):
             state.t0_ns = int(samples.time_ns[0])
@@ -209,6 +210,7 @@ def run_pipeline(
             logs=tel.logs,
             hellos=tel.hellos,
             events=tuple(events),
+            reboots_ns=tel.reboot_times_ns,
             counters=stream.counters.as_dict(),
             wall_from_mono_ns=state.wall_from_mono,
         )
@@ -326,6 +328,7 @@ def _slices(block: RideBlock, slice_ns: int) -> list[RideBlock]:
             logs=tuple(m for m in block.logs if within(m.time_us * 1000)),
             hellos=tuple(m for m in block.hellos if within(m.time_us * 1000)),
             events=block.events if first else (),
+            reboots_ns=block.reboots_ns if first else (),
             counters=block.counters,
             wall_from_mono_ns=block.wall_from_mono_ns,
         ))

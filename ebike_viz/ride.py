@@ -40,6 +40,7 @@ class RideBlock:
     logs: tuple[TimedMessage, ...] = ()
     hellos: tuple[TimedMessage, ...] = ()
     events: tuple[RideEvent, ...] = ()
+    reboots_ns: tuple[int, ...] = ()  # firmware times where a reboot started a new segment
     counters: dict[str, int] = field(default_factory=dict)
     wall_from_mono_ns: int | None = None  # live: host wall-clock ns = host monotonic ns + this
 

@@ -430,6 +430,11 @@ class RerunSink:
                 level=[_LEVELS.get(m.message.level, rr.TextLogLevel.INFO) for m in block.logs])))
         if block.events:
             out += self._events(block)
+        if block.reboots_ns:
+            t = np.array(block.reboots_ns, np.int64)
+            out.append(("columns", bp.LOG_LINK, self._times(block, t), rr.TextLog.columns(
+                text=["firmware reboot: clock and sequence restarted, observer restarted"] * len(t),
+                level=[rr.TextLogLevel.WARN] * len(t))))
         return out
 
     def _events(self, block: RideBlock) -> list[Command]:

@@ -123,6 +123,7 @@ def test_faulty_capture_shows_its_losses_and_reboot(tmp_path):
     assert errors[:, 1].sum() <= summary.bad_frames
     t, _ = rrd.scalars(bp.ATTITUDE_SHADOW)
     assert np.all(np.diff(t) > 0)
+    assert sum("firmware reboot" in text for text in rrd.texts(bp.LOG_LINK)) == 1
 
 
 def test_unreachable_viewer_is_reported_once_and_the_file_is_complete(tmp_path):
