@@ -115,6 +115,12 @@ def run_live(
     def on_block(block: RideBlock) -> None:
         if sim is not None and sim.done():
             stop.set()  # the simulated ride is over
+        for event in block.events:
+            if event.kind == "link_down" and not stop.is_set():
+                kept = ", the recording stays open" if source.recording_path else ""
+                say(f"{event.text}; retrying{kept}")
+            elif event.kind == "link_up":
+                say(event.text)
         if status is not None:
             status.update(block)
 

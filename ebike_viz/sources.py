@@ -51,11 +51,12 @@ class Input:
 
 
 def _from_link(event: LinkEvent) -> SourceEvent:
-    text = f"{event.kind.value} {event.port}"
+    words = event.kind.value.replace("_", " ")  # "link down", "link up", "link open", ...
+    text = f"{words} on {event.port}"
     if event.reason:
         text += f": {event.reason}"
     if event.outage_s is not None:
-        text += f" (outage {event.outage_s:.1f} s, {event.outages} so far)"
+        text += f" after {event.outage_s:.1f} s (outage {event.outages})"
     return SourceEvent(event.kind.value, event.host_mono_ns, event.host_wall_ns, text)
 
 

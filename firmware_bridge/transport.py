@@ -433,7 +433,8 @@ class SerialReader:
         with self._lock:
             self._outages += 1
             self._down_since_ns = time.monotonic_ns()
-        log.warning("link down on %s: %s", self._port_name, _short(error))
+        # an event, not a warning: the app tells the user (and records it)
+        log.info("link down on %s: %s", self._port_name, _short(error))
         self._emit(LinkEventKind.DOWN, reason=_short(error))
 
     def _reconnect(self) -> None:
