@@ -30,9 +30,9 @@ from ebike_viz.sim.truth import Truth, read_truth_csv
 from ebike_viz.sources import ReplaySource
 from firmware_bridge.errors import RecordingError
 from firmware_bridge.samples import EstimateSamples, SensorSamples
+from firmware_bridge.timebase import WRAP_US
 
 DEFAULT_SKIP_S = 5.0
-WRAP_US = 1 << 32
 
 #: quantity → (unit, truth column, scale from the observer's SI value to the unit)
 QUANTITIES = {

@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-GRAVITY_MPS2 = 9.80665
+from firmware_bridge.messages import STANDARD_GRAVITY_MPS2
+
+GRAVITY_MPS2 = STANDARD_GRAVITY_MPS2  # the protocol's 1 g (the paper rounds to 9.8)
 
 SENSOR_FROM_BIKE = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
 

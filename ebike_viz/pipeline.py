@@ -293,9 +293,7 @@ class _RunState:
 
 
 def _empty_telemetry() -> Telemetry:
-    e = np.zeros(0)
-    return Telemetry(SensorSamples.empty(),
-                     EstimateSamples(np.zeros(0, np.int64), np.zeros((0, 3)), e, e, e, e, e))
+    return Telemetry(SensorSamples.empty(), EstimateSamples.empty())
 
 
 def _slices(block: RideBlock, slice_ns: int) -> list[RideBlock]:

@@ -85,10 +85,7 @@ class ReplaySource:
                         block.end_offset, total)
 
     def stop(self) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
+        pass  # a file has nothing in flight: the pipeline just stops reading it
 
     @property
     def notes(self) -> list[str]:

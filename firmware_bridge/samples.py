@@ -122,6 +122,11 @@ class EstimateSamples:
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])
 
+    @classmethod
+    def empty(cls) -> EstimateSamples:
+        z = np.zeros(0)
+        return cls(np.zeros(0, np.int64), np.zeros((0, 3)), z, z, z, z, z)
+
     def select(self, index: np.ndarray | slice) -> EstimateSamples:
         return EstimateSamples(*(getattr(self, f.name)[index] for f in fields(self)))
 

@@ -42,13 +42,13 @@ from ebike_viz.sim.errors import SimulationError
 from ebike_viz.sim.scenario import Scenario
 from firmware_bridge.messages import ESTIMATE_DTYPE, SENSOR_DTYPE, MessageType, Status
 from firmware_bridge.samples import SensorSamples, sensor_to_si
+from firmware_bridge.timebase import WRAP_US
 
 ASSIST_MODES = ("off", "truth", "observer")
 MIN_RATE_HZ, MAX_RATE_HZ = 50, 1000
 BOOT_HELLO_US = 50_000  # boot HELLO this long after power-up
 FIRST_SAMPLE_US = 100_000  # first SENSOR sample this long after power-up
 REBOOT_GAP_US = 250_000  # no samples while the firmware restarts
-WRAP_US = 1 << 32
 MAX_DURATION_S = 12 * 3600
 LOOP_WINDOW_S = 2.0  # closed-loop window (docs/simulator.md, "Closing the assist loop")
 

@@ -25,6 +25,7 @@ from firmware_bridge.messages import (
     MessageType,
     Status,
 )
+from firmware_bridge.timebase import WRAP_US
 
 FIRMWARE_VERSION = 0x0102  # "1.2"
 DEVICE_NAME = "ebike-sim"
@@ -155,7 +156,7 @@ def _segment_stream(ride: SimulatedRide, seg: int) -> WireStream:
     flags = int(HelloFlags.SENDS_ESTIMATE) if sends_estimate else 0
     veh = ride.scenario.vehicle
     for (_, since, kind, level, text), s in zip(extras, seq_extra.tolist(), strict=True):
-        clock = (clock_at_boot + since) % (1 << 32)
+        clock = (clock_at_boot + since) % WRAP_US
         if kind == "hello":
             msg: msgs.Message = msgs.Hello(s & 0xFFFF, clock, FIRMWARE_VERSION, ride.rate_hz,
                                            veh.wheel_circumference_mm, veh.ticks_per_rev, flags,

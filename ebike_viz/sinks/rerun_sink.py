@@ -155,7 +155,6 @@ class _Output:
         self._say = say
         self._queue: queue.Queue[list[Command] | None] = queue.Queue(max_blocks)
         self.dropped = 0
-        self.sent = 0
         self.error: str | None = None
         self._probe = probe  # is the peer still there? (the SDK drops silently when it is not)
         # Series are gathered for coalesce_s before sending: every chunk costs the .rrd's
@@ -209,7 +208,6 @@ class _Output:
                 if (self._pending_rows >= COALESCE_MAX_ROWS
                         or time.monotonic() - self._last_send >= self._coalesce_s):
                     self._send_pending()
-                self.sent += 1
                 if self._probe is not None and time.monotonic() >= self._next_probe:
                     self._next_probe = time.monotonic() + PROBE_EVERY_S
                     problem = self._probe()
