@@ -156,6 +156,7 @@ class FrameCounters:
     bad_length: int = 0
     bad_version: int = 0
     bad_range: int = 0
+    extended: int = 0  # 1.1: good frames with a body longer than their layout (extra bytes ignored)
     lost_frames: int = 0
     duplicate_frames: int = 0
     reboots: int = 0
@@ -240,6 +241,7 @@ _LOW_RATE_TYPES = (int(MessageType.HELLO), int(MessageType.LOG))
 _KNOWN_TYPES = tuple(int(t) for t in MessageType)
 # plain ints: comparing numpy arrays with IntEnum members goes through enum machinery
 _PAYLOAD_SIZE = {int(t): n for t, n in msgs.PAYLOAD_SIZE.items()}
+_MIN_SIZE = {int(t): n for t, n in msgs.MIN_PAYLOAD_SIZE.items()}
 _LOG = int(MessageType.LOG)
 
 
@@ -464,18 +466,23 @@ class FrameDecoder:
 
         # Body checks per type.
         expected = np.full(mtype.shape, -1, np.int64)
-        for t, n in _PAYLOAD_SIZE.items():
+        for t, n in _MIN_SIZE.items():
             expected[mtype == t] = n
         is_log = mtype == _LOG
         length_ok = np.where(
             is_log,
             (size >= msgs.LOG_MIN_PAYLOAD) & (size <= msgs.LOG_MAX_PAYLOAD),
-            (expected < 0) | (size == expected),
+            (expected < 0) | (size >= expected),
         )
         known = _is_one_of(mtype, _KNOWN_TYPES)
         c.unknown_type += int(np.count_nonzero(~known))
         c.bad_length += int(np.count_nonzero(known & ~length_ok))
         good = known & length_ok
+        # 1.1: a body longer than its layout is decoded; its extra bytes are ignored and counted
+        full = np.full(mtype.shape, 1 << 30, np.int64)
+        for t, n in _PAYLOAD_SIZE.items():
+            full[mtype == t] = n
+        c.extended += int(np.count_nonzero(good & ~is_log & (size > full)))
 
         def rows_of(kind: MessageType) -> tuple[np.ndarray, np.ndarray]:
             sel = np.flatnonzero(good & (mtype == int(kind)))
@@ -484,10 +491,11 @@ class FrameDecoder:
             for g in np.unique(group[sel]).tolist():
                 part = sel[group[sel] == g]
                 if g >= 0:
-                    out[np.searchsorted(sel, part)] = pay_rows[g][row[part]]
+                    out[np.searchsorted(sel, part)] = pay_rows[g][row[part], :width]
                 else:
                     for k in part.tolist():
-                        out[np.searchsorted(sel, k)] = np.frombuffer(singles[row[k]][2], np.uint8)
+                        out[np.searchsorted(sel, k)] = np.frombuffer(
+                            singles[row[k]][2][:width], np.uint8)
             return sel, out
 
         end_all = np.empty(ordinal.size, np.int64)

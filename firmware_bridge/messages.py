@@ -1,4 +1,4 @@
-"""Message layouts of wire protocol version 1 (docs/protocol.md).
+"""Message layouts of wire protocol version 1, revision 1.1 (docs/protocol.md).
 
 Each message type has one immutable dataclass holding the raw wire values
 (counts, mm/s, 0.1 N, ...), one pre-compiled :class:`struct.Struct` for single
@@ -95,6 +95,7 @@ class Hello:
     ticks_per_rev: int
     flags: int
     device_name: str
+    boot_id: int | None = 0  # 1.1: changes at every boot, 0 = unknown; None = a v1.0 HELLO (25 bytes)
 
     @property
     def version_text(self) -> str:
@@ -145,17 +146,23 @@ class Log:
 
 Message = Hello | Sensor | Estimate | Log
 
-HELLO_BODY = struct.Struct("<HHHHB16s")
+HELLO_BODY = struct.Struct("<HHHHB16sI")
+#: The v1.0 HELLO body, without the boot id.
+HELLO_BODY_V10 = struct.Struct("<HHHHB16s")
 SENSOR_BODY = struct.Struct("<3h3hHHhBB")
 ESTIMATE_BODY = struct.Struct("<8h")
 LOG_LEVEL = struct.Struct("<B")
 
-#: Exact payload size of each fixed-size type; LOG is 9 to 9 + MAX_LOG_TEXT.
+#: Payload size of each fixed-size type (1.1: a longer body is accepted, its extra bytes
+#: ignored; a HELLO of ``HELLO_V10_PAYLOAD`` bytes is a v1.0 HELLO); LOG is 9 to 9 + MAX_LOG_TEXT.
 PAYLOAD_SIZE = {
     MessageType.HELLO: HEADER_SIZE + HELLO_BODY.size,
     MessageType.SENSOR: HEADER_SIZE + SENSOR_BODY.size,
     MessageType.ESTIMATE: HEADER_SIZE + ESTIMATE_BODY.size,
 }
+HELLO_V10_PAYLOAD = HEADER_SIZE + HELLO_BODY_V10.size
+#: Smallest payload accepted per fixed-size type.
+MIN_PAYLOAD_SIZE = {**PAYLOAD_SIZE, MessageType.HELLO: HELLO_V10_PAYLOAD}
 LOG_MIN_PAYLOAD = HEADER_SIZE + LOG_LEVEL.size
 LOG_MAX_PAYLOAD = LOG_MIN_PAYLOAD + MAX_LOG_TEXT
 
@@ -213,10 +220,10 @@ def encode(msg: Message) -> bytes:
             name = msg.device_name.encode("utf-8")
             if len(name) > 16:
                 raise ValueError(f"device_name {msg.device_name!r} is longer than 16 bytes")
-            body = HELLO_BODY.pack(
-                msg.firmware_version, msg.sample_rate_hz, msg.wheel_circumference_mm,
-                msg.ticks_per_rev, msg.flags, name,
-            )
+            fields = (msg.firmware_version, msg.sample_rate_hz, msg.wheel_circumference_mm,
+                      msg.ticks_per_rev, msg.flags, name)
+            body = (HELLO_BODY_V10.pack(*fields) if msg.boot_id is None
+                    else HELLO_BODY.pack(*fields, msg.boot_id))
             return _header(MessageType.HELLO, msg.seq, msg.t_us) + body
         if isinstance(msg, Log):
             text = msg.text.encode("utf-8")
@@ -231,8 +238,9 @@ def encode(msg: Message) -> bytes:
 def decode(payload: bytes) -> Message | None:
     """Decode a CRC-checked payload; ``None`` for an unknown type.
 
-    Raises ``ValueError`` for a wrong version, a wrong body length or the
-    reserved gyro range code (the stream decoder counts these as bad frames).
+    Raises ``ValueError`` for a wrong version, a body shorter than its layout or
+    the reserved gyro range code (the stream decoder counts these as bad frames).
+    A longer body is decoded and its extra bytes ignored (revision 1.1).
     """
     if len(payload) < HEADER_SIZE:
         raise ValueError(f"payload of {len(payload)} bytes is shorter than the header")
@@ -258,9 +266,13 @@ def decode(payload: bytes) -> Message | None:
         return Estimate(seq, t_us, (g1, g2, g3), a_lpf, v, accel, roll, pitch)
     if msg_type == MessageType.HELLO:
         _check_size(msg_type, size)
-        fw, rate, circ, ticks, flags, name = HELLO_BODY.unpack_from(payload, HEADER_SIZE)
+        boot_id: int | None = None
+        if size >= PAYLOAD_SIZE[MessageType.HELLO]:
+            fw, rate, circ, ticks, flags, name, boot_id = HELLO_BODY.unpack_from(payload, HEADER_SIZE)
+        else:
+            fw, rate, circ, ticks, flags, name = HELLO_BODY_V10.unpack_from(payload, HEADER_SIZE)
         text = name.split(b"\0", 1)[0].decode("utf-8", errors="replace")
-        return Hello(seq, t_us, fw, rate, circ, ticks, flags, text)
+        return Hello(seq, t_us, fw, rate, circ, ticks, flags, text, boot_id)
     if msg_type == MessageType.LOG:
         if not LOG_MIN_PAYLOAD <= size <= LOG_MAX_PAYLOAD:
             raise ValueError(f"LOG payload of {size} bytes, expected 9 to {LOG_MAX_PAYLOAD}")
@@ -271,9 +283,10 @@ def decode(payload: bytes) -> Message | None:
 
 
 def _check_size(msg_type: int, size: int) -> None:
-    expected = PAYLOAD_SIZE[MessageType(msg_type)]
-    if size != expected:
-        raise ValueError(f"{MessageType(msg_type).name} payload of {size} bytes, expected {expected}")
+    expected = MIN_PAYLOAD_SIZE[MessageType(msg_type)]
+    if size < expected:
+        raise ValueError(f"{MessageType(msg_type).name} payload of {size} bytes, "
+                         f"expected at least {expected}")
 
 
 def sensor_records(messages: list[Sensor]) -> np.ndarray:

@@ -46,9 +46,9 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
+from firmware_bridge.chunks import RawChunk
 from firmware_bridge.errors import RecordingError
 from firmware_bridge.framing import MAX_ENCODED, MIN_ENCODED
-from firmware_bridge.transport import RawChunk
 
 log = logging.getLogger(__name__)
 

@@ -43,12 +43,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any, NamedTuple, Protocol
+from typing import Any, Protocol
 
 import serial
 from serial.urlhandler import protocol_socket
 
 from firmware_bridge import ports as port_list
+from firmware_bridge.chunks import RawChunk
 from firmware_bridge.errors import PortError
 
 try:  # POSIX; on Windows sockets fall back to MSG_PEEK (see bytes_waiting)
@@ -73,14 +74,6 @@ BATCH_BYTES = 4096
 MAX_READ = 1 << 20
 
 _UINT = struct.Struct("I")
-
-
-class RawChunk(NamedTuple):
-    """One read: the bytes exactly as the port returned them and the host clocks after it."""
-
-    host_mono_ns: int  # time.monotonic_ns(); -1 if unknown (raw capture)
-    host_wall_ns: int  # time.time_ns(), Unix epoch; -1 if unknown
-    data: bytes
 
 
 class LinkEventKind(StrEnum):

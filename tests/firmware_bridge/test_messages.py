@@ -22,7 +22,8 @@ def test_structured_records_match_the_struct_layout(msg):
 
 def test_sizes_follow_the_protocol():
     assert m.PAYLOAD_SIZE[m.MessageType.SENSOR] == 28
-    assert m.PAYLOAD_SIZE[m.MessageType.HELLO] == 33
+    assert m.PAYLOAD_SIZE[m.MessageType.HELLO] == 37
+    assert m.HELLO_V10_PAYLOAD == 33
     assert m.PAYLOAD_SIZE[m.MessageType.ESTIMATE] == 24
     assert m.LOG_MAX_PAYLOAD == 209
 

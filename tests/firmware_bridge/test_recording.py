@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from firmware_bridge.chunks import RawChunk
 from firmware_bridge.errors import RecordingError
 from firmware_bridge.recording import (
     EVENTS_TOPIC,
@@ -30,7 +31,6 @@ from firmware_bridge.recording import (
     open_source,
 )
 from firmware_bridge.stream import TelemetryStream
-from firmware_bridge.transport import RawChunk
 
 REPO = Path(__file__).resolve().parents[2]
 
