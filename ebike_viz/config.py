@@ -74,11 +74,35 @@ class ObserverConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class ImprovedConfig:
+    """The improved estimator (docs/estimators.md; ../shared/estimator.md's design)."""
+
+    bias_time_constant_s: float = 0.5  # running gyro mean/spread for the stillness test
+    still_gyro_spread_radps: float = 0.02  # still: wheel stopped and gyro spread below this
+    still_block_s: float = 0.5  # still samples are averaged in blocks this long
+    bias_min_weight: float = 0.025  # smallest weight of a new block in the bias update
+    level_calibration_s: float = 2.0  # standstill averaged for the mount (level) calibration
+    roll_pitch_pole_radius_rad_s: float = 0.2  # L̄_a Butterworth radius (slow)
+    speed_pole_radius_rad_s: float = 0.7  # L̄_b Butterworth radius
+    rejection_time_constant_s: float = 0.5  # running mean of the acceleration disturbance
+    rejection_scale_mps2: float = 1.0  # weight w = 1/(1 + (e/scale)²)
+    stale_speed_window_s: float = 2.0  # after the wheel goes stale, clip v̂ this long
+    stale_speed_clip_mps: float = 0.5
+    startup_fast_s: float = 3.0  # paper gains (radius 1) this long after a start
+    startup_blend_s: float = 3.0  # then blend to the slow gains over this long
+    yaw_lowpass_hz: float = 3.0  # first-order low-pass of the yaw rate
+    accel_process_noise: float = 3.0  # Kalman q of the (v, a) filter
+    accel_meas_var: float = 1.0  # R of eq. (17) as a measurement
+    speed_meas_var: float = 1e-3  # R of the wheel speed
+
+
+@dataclass(frozen=True, slots=True)
 class Config:
     bike: BikeConfig = field(default_factory=BikeConfig)
     assist: AssistConfig = field(default_factory=AssistConfig)
     imu: ImuConfig = field(default_factory=ImuConfig)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
+    improved: ImprovedConfig = field(default_factory=ImprovedConfig)
 
     @property
     def imu_mount(self) -> Mount:
