@@ -52,11 +52,11 @@ def synthesise(path: Path, *, hours: float, rate: int, seed: int = 1) -> int:
 
 DECODE = r"""
 import sys, time
-from firmware_bridge.stream import TelemetryStream
+from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder
 from firmware_bridge.samples import SensorSamples
 path = sys.argv[1]
 t0 = time.perf_counter()
-stream = TelemetryStream()
+stream = EbikeV1Decoder()
 parts = []
 with open(path, "rb") as f:
     while block := f.read(4 << 20):

@@ -1,7 +1,7 @@
 """Live reader benchmark: 1000 SENSOR frames/s (32 kB/s) through a pty into LiveLink + recording.
 
 The bridge (LiveLink: reader thread, MCAP recording with its flusher, and a
-consumer thread that drains the queue and decodes with TelemetryStream) runs
+consumer thread that drains the queue and decodes with EbikeV1Decoder) runs
 in a child process that does nothing else, so ``resource.getrusage`` there is
 the bridge's CPU.  The parent writes one frame per millisecond into the pty
 master on an absolute schedule and notes when each write happened; the
@@ -33,9 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from firmware_bridge import framing
+from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder
 from firmware_bridge.messages import SENSOR_DTYPE, MessageType
 from firmware_bridge.recording import RecordingWriter, open_source
-from firmware_bridge.stream import TelemetryStream
 from firmware_bridge.transport import BATCH_S, LiveLink
 
 CONSUMER_PERIOD_S = 0.02
@@ -63,7 +63,7 @@ def sensor_frames(n: int, seed: int = 1) -> np.ndarray:
 
 def run_bridge(port: str, recording: str, batch_s: float) -> None:
     """Run LiveLink + recording + a decoding consumer until stdin closes; print JSON stats."""
-    stream = TelemetryStream()
+    stream = EbikeV1Decoder()
     decoded = {"samples": 0, "cpu_s": 0.0}
     stop = threading.Event()
     with RecordingWriter(recording, metadata={"port": port, "baud": "921600"}) as rec:
@@ -189,7 +189,7 @@ def main() -> None:
           "(whole child: reader, recording, decoding consumer)")
     print(f"CPU reader    {100 * stats['reader_thread_cpu_s'] / wall:.2f} % (reader thread: reads + MCAP writes)")
     print(f"CPU consumer  {100 * stats['consumer_cpu_s'] / wall:.2f} % "
-          f"(TelemetryStream decoding every {CONSUMER_PERIOD_S * 1e3:.0f} ms)")
+          f"(EbikeV1Decoder decoding every {CONSUMER_PERIOD_S * 1e3:.0f} ms)")
     if latency_ms.size:
         p50, p99, pmax = np.percentile(latency_ms, [50, 99, 100])
         print(f"latency       write → read p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {pmax:.2f} ms")

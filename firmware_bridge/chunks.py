@@ -8,6 +8,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+#: The bike link's default speed (docs/protocol.md); 115200 must work too.
+DEFAULT_BAUDRATE = 921600
+
 
 class RawChunk(NamedTuple):
     """One read: the bytes exactly as the port returned them and the host clocks after it."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
+from typing import Any
 
 import numpy as np
 
@@ -63,6 +64,16 @@ ACCEL_MPS2_PER_COUNT = np.array([0.061, 0.122, 0.244, 0.732]) * 1e-3 * STANDARD_
 #: Index 3 is the reserved code: frames carrying it are rejected before conversion.
 GYRO_RADPS_PER_COUNT = np.array([8.75, 17.50, 70.0, np.nan]) * 1e-3 * np.pi / 180.0
 RESERVED_GYRO_CODE = 3
+
+
+def accel_code(ranges: Any) -> Any:
+    """Accelerometer full-scale code of SENSOR ``ranges`` (bits 0-1); ints or arrays."""
+    return ranges & 0x3
+
+
+def gyro_code(ranges: Any) -> Any:
+    """Gyro full-scale code of SENSOR ``ranges`` (bits 2-3); ints or arrays."""
+    return (ranges >> 2) & 0x3
 
 
 class Status(IntFlag):
@@ -253,12 +264,11 @@ def decode(payload: bytes) -> Message | None:
         ax, ay, az, gx, gy, gz, speed, ticks, force, ranges, status = SENSOR_BODY.unpack_from(
             payload, HEADER_SIZE
         )
-        gyro_code = (ranges >> 2) & 0x3
-        if gyro_code == RESERVED_GYRO_CODE:
+        if gyro_code(ranges) == RESERVED_GYRO_CODE:
             raise ValueError("SENSOR frame uses the reserved gyro range code 3")
         return Sensor(
             seq, t_us, (ax, ay, az), (gx, gy, gz), speed, ticks, force,
-            AccelRange(ranges & 0x3), GyroRange(gyro_code), status,
+            AccelRange(accel_code(ranges)), GyroRange(gyro_code(ranges)), status,
         )
     if msg_type == MessageType.ESTIMATE:
         _check_size(msg_type, size)
@@ -316,8 +326,8 @@ def sensor_messages(records: np.ndarray) -> list[Sensor]:
         Sensor(
             int(r["seq"]), int(r["t_us"]), tuple(int(v) for v in r["acc"]),
             tuple(int(v) for v in r["gyr"]), int(r["wheel_speed"]), int(r["wheel_ticks"]),
-            int(r["motor_force"]), AccelRange(int(r["ranges"]) & 0x3),
-            GyroRange((int(r["ranges"]) >> 2) & 0x3), int(r["status"]),
+            int(r["motor_force"]), AccelRange(accel_code(int(r["ranges"]))),
+            GyroRange(gyro_code(int(r["ranges"]))), int(r["status"]),
         )
         for r in records
     ]

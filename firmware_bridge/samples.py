@@ -11,11 +11,12 @@ Conversion is vectorised over structured arrays; there is no per-sample loop.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
 from firmware_bridge import messages as msgs
+from firmware_bridge.columns import ColumnBatch, column
 from firmware_bridge.errors import MountError
 
 DEFAULT_MOUNT = "+x,+y,+z"
@@ -65,76 +66,38 @@ class Mount:
 
 
 @dataclass(frozen=True, slots=True)
-class SensorSamples:
-    """SENSOR samples in SI units; every field is an array over the samples."""
+class SensorSamples(ColumnBatch):
+    """IMU samples in SI units; every field is an array over the samples."""
 
-    time_ns: np.ndarray  # int64, firmware clock unwrapped (exact)
-    segment: np.ndarray  # int32, +1 after every firmware reboot
-    seq: np.ndarray  # int64 frame sequence number
-    accel_mps2: np.ndarray  # (n, 3) specific force, bike frame FLU
-    gyro_radps: np.ndarray  # (n, 3) angular rate, bike frame FLU
-    speed_mps: np.ndarray  # wheel speed (0 when stale)
-    wheel_ticks: np.ndarray  # int64 cumulative encoder edges (mod 2^16 as sent)
-    fw_motor_force_N: np.ndarray  # assist force the firmware commanded
-    status: np.ndarray  # uint8 Status bits
-    host_ns: np.ndarray  # int64 host monotonic receive time, -1 when unknown
-    lost_before: np.ndarray  # int64 frames lost (sequence gap) just before this sample
-    bad_before: np.ndarray  # int64 bad frames received since the previous sample
-
-    def __len__(self) -> int:
-        return int(self.time_ns.shape[0])
+    time_ns: np.ndarray = column(np.int64)  # firmware clock unwrapped (exact)
+    segment: np.ndarray = column(np.int32)  # +1 after every firmware reboot
+    seq: np.ndarray = column(np.int64)  # frame sequence number
+    accel_mps2: np.ndarray = column(np.float64, 3)  # specific force, bike frame FLU
+    gyro_radps: np.ndarray = column(np.float64, 3)  # angular rate, bike frame FLU
+    wheel_speed_mps: np.ndarray = column()  # wheel speed (0 when stale)
+    wheel_ticks: np.ndarray = column(np.int64)  # cumulative encoder edges (mod 2^16 as sent)
+    fw_motor_force_N: np.ndarray = column()  # force the firmware commanded (NaN: none sent)
+    status: np.ndarray = column(np.uint8)  # Status bits
+    host_ns: np.ndarray = column(np.int64)  # host monotonic receive time, -1 when unknown
+    lost_before: np.ndarray = column(np.int64)  # frames lost (sequence gap) just before this one
+    bad_before: np.ndarray = column(np.int64)  # bad frames received since the previous sample
 
     @property
     def t_s(self) -> np.ndarray:
         return self.time_ns * 1e-9
 
-    def select(self, index: np.ndarray | slice) -> SensorSamples:
-        return SensorSamples(*(getattr(self, f.name)[index] for f in fields(self)))
-
-    @classmethod
-    def empty(cls) -> SensorSamples:
-        z = np.zeros(0)
-        i = np.zeros(0, np.int64)
-        return cls(i, np.zeros(0, np.int32), i, np.zeros((0, 3)), np.zeros((0, 3)), z, i, z,
-                   np.zeros(0, np.uint8), i, i, i)
-
-    @classmethod
-    def concat(cls, parts: list[SensorSamples]) -> SensorSamples:
-        if not parts:
-            return cls.empty()
-        if len(parts) == 1:
-            return parts[0]
-        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
-
 
 @dataclass(frozen=True, slots=True)
-class EstimateSamples:
-    """The firmware's own ESTIMATE frames in SI units (paper sensor frame)."""
+class EstimateSamples(ColumnBatch):
+    """The device's own estimates in SI units (paper sensor frame; NaN where not sent)."""
 
-    time_ns: np.ndarray  # int64
-    g_s_mps2: np.ndarray  # (n, 3) states x1..x3
-    a_lpf_mps2: np.ndarray  # state x4
-    v_mps: np.ndarray  # state x5
-    accel_mps2: np.ndarray  # eq. (17)
-    roll_rad: np.ndarray
-    pitch_rad: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.time_ns.shape[0])
-
-    @classmethod
-    def empty(cls) -> EstimateSamples:
-        z = np.zeros(0)
-        return cls(np.zeros(0, np.int64), np.zeros((0, 3)), z, z, z, z, z)
-
-    def select(self, index: np.ndarray | slice) -> EstimateSamples:
-        return EstimateSamples(*(getattr(self, f.name)[index] for f in fields(self)))
-
-    @classmethod
-    def concat(cls, parts: list[EstimateSamples]) -> EstimateSamples:
-        if len(parts) == 1:
-            return parts[0]
-        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+    time_ns: np.ndarray = column(np.int64)
+    g_s_mps2: np.ndarray = column(np.float64, 3)  # states x1..x3
+    a_lpf_mps2: np.ndarray = column()  # state x4
+    v_mps: np.ndarray = column()  # state x5
+    accel_mps2: np.ndarray = column()  # eq. (17)
+    roll_rad: np.ndarray = column()
+    pitch_rad: np.ndarray = column()
 
 
 def sensor_to_si(
@@ -153,8 +116,8 @@ def sensor_to_si(
     is handled sample by sample.
     """
     ranges = records["ranges"]
-    acc_scale = msgs.ACCEL_MPS2_PER_COUNT[ranges & 0x3]
-    gyr_scale = msgs.GYRO_RADPS_PER_COUNT[(ranges >> 2) & 0x3]
+    acc_scale = msgs.ACCEL_MPS2_PER_COUNT[msgs.accel_code(ranges)]
+    gyr_scale = msgs.GYRO_RADPS_PER_COUNT[msgs.gyro_code(ranges)]
     accel_chip = records["acc"] * acc_scale[:, None]
     gyro_chip = records["gyr"] * gyr_scale[:, None]
     n = records.shape[0]
@@ -164,7 +127,7 @@ def sensor_to_si(
         seq=records["seq"].astype(np.int64),
         accel_mps2=mount.to_bike(accel_chip),
         gyro_radps=mount.to_bike(gyro_chip),
-        speed_mps=records["wheel_speed"] * 1e-3,
+        wheel_speed_mps=records["wheel_speed"] * 1e-3,
         wheel_ticks=records["wheel_ticks"].astype(np.int64),
         fw_motor_force_N=records["motor_force"] * 0.1,
         status=records["status"].copy(),

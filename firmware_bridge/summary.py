@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from firmware_bridge import messages as msgs
+from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder
 from firmware_bridge.recording import SourceKind, open_source
-from firmware_bridge.stream import TelemetryStream
 
 #: LOG texts kept in the summary (the first ones; the count is always exact).
 MAX_LOG_MESSAGES = 1000
@@ -135,7 +135,7 @@ def inspect_path(path: str | Path) -> Inspection:
     Raises :class:`firmware_bridge.errors.RecordingError` if it cannot be read.
     """
     source = open_source(path)
-    stream = TelemetryStream()
+    stream = EbikeV1Decoder()
     first_ns = last_ns = None
     n_samples = 0
     segments: set[int] = set()
@@ -155,7 +155,7 @@ def inspect_path(path: str | Path) -> Inspection:
                 logs.append(f"[{level}] {m.message.text}")
         events += [f"{e.kind} " + ", ".join(f"{k}={v}" for k, v in e.fields.items()
                                             if k != "host_mono_ns") for e in block.events]
-    tail = stream.decoder.pending_bytes
+    tail = stream.frames.pending_bytes
     counters = stream.counters.as_dict()
     counters["frames_seen"] = stream.counters.frames_seen
     span = (last_ns - first_ns) * 1e-9 if first_ns is not None and last_ns is not None else 0.0

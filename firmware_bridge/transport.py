@@ -49,7 +49,7 @@ import serial
 from serial.urlhandler import protocol_socket
 
 from firmware_bridge import ports as port_list
-from firmware_bridge.chunks import RawChunk
+from firmware_bridge.chunks import DEFAULT_BAUDRATE, RawChunk
 from firmware_bridge.errors import PortError
 
 try:  # POSIX; on Windows sockets fall back to MSG_PEEK (see bytes_waiting)
@@ -63,7 +63,6 @@ except ImportError:
 
 log = logging.getLogger(__name__)
 
-DEFAULT_BAUDRATE = 921600
 #: Read timeout when idle: how often the thread looks at its stop flag.
 READ_TIMEOUT_S = 0.05
 #: Pause after the first byte of a burst so one read collects several frames.

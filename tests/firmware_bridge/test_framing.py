@@ -6,9 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_bridge import messages as m
+from firmware_bridge.decoders.ebike_v1 import FrameDecoder
 from firmware_bridge.framing import (
     MAX_ENCODED,
-    FrameDecoder,
     cobs_decode,
     cobs_encode,
     crc16,

@@ -19,6 +19,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from firmware_bridge.chunks import RawChunk
+from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder
 from firmware_bridge.errors import RecordingError
 from firmware_bridge.recording import (
     EVENTS_TOPIC,
@@ -30,7 +31,6 @@ from firmware_bridge.recording import (
     default_recording_path,
     open_source,
 )
-from firmware_bridge.stream import TelemetryStream
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -305,7 +305,7 @@ def test_raw_capture_under_any_name_decodes(tmp_path: Path, make_frames: Callabl
     data = b"\x00\x00" + b"".join(make_frames(100, seed=7))
     path = tmp_path / "serial-dump.dat"
     path.write_bytes(data)
-    stream = TelemetryStream()
+    stream = EbikeV1Decoder()
     out = [stream.feed(c.data, c.host_mono_ns) for c in open_source(path).chunks()]
     assert sum(len(t.samples) for t in out) == 100
 

@@ -54,7 +54,7 @@ def test_si_conversion_applies_each_frames_ranges_and_the_mount():
     np.testing.assert_allclose(s.accel_mps2[0], [0, -1000 * 0.061e-3 * 9.80665, 0])
     np.testing.assert_allclose(s.accel_mps2[1], [0, -1000 * 0.732e-3 * 9.80665, 0])
     np.testing.assert_allclose(s.gyro_radps[:, 2], np.radians([100 * 8.75e-3, 100 * 70e-3]))
-    np.testing.assert_allclose(s.speed_mps, [4.321, 0.0])
+    np.testing.assert_allclose(s.wheel_speed_mps, [4.321, 0.0])
     np.testing.assert_allclose(s.fw_motor_force_N, [-5.5, 0.0])
     assert s.time_ns.tolist() == [0, 5_000_000]
     assert s.status.tolist() == [12, 4]

@@ -17,9 +17,9 @@ import pytest
 import serial
 
 from firmware_bridge import transport
+from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder
 from firmware_bridge.errors import PortError
 from firmware_bridge.recording import RecordingWriter, open_source
-from firmware_bridge.stream import TelemetryStream
 from firmware_bridge.transport import (
     Backoff,
     ChunkQueue,
@@ -167,7 +167,7 @@ def test_frames_through_a_pty_arrive_complete_and_decode(
     assert mono == sorted(mono) and all(c.host_wall_ns > 1_600_000_000 * 10**9 for c in chunks)
     assert reader.stats.reads == len(chunks) and reader.stats.bytes_read == len(stream)
 
-    telemetry = TelemetryStream()
+    telemetry = EbikeV1Decoder()
     out = telemetry.feed_chunks([c.data for c in chunks], [c.host_mono_ns for c in chunks])
     assert len(out.samples) == 1500
     assert out.samples.seq.tolist() == list(range(1500))
@@ -310,7 +310,7 @@ def test_socket_outage_reconnects_and_recording_holds_both_parts(
     assert kinds == ["link_open", "link_down", "link_up", "link_close"]
     up = next(e for e in source.events() if e.kind == "link_up")
     assert up.fields["outages"] == 1 and up.fields["outage_s"] > 0 and up.fields["port"] == url
-    assert TelemetryStream().feed(source.raw_bytes()).samples.seq.tolist() == list(range(1200))
+    assert EbikeV1Decoder().feed(source.raw_bytes()).samples.seq.tolist() == list(range(1200))
 
 
 def test_read_some_keeps_bytes_that_arrived_before_the_peer_closed() -> None:

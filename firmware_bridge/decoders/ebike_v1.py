@@ -1,0 +1,550 @@
+"""Protocol ``ebike-v1`` (docs/protocol.md, revision 1.1): the bike's own one-way link.
+
+:class:`FrameDecoder` holds the v1 stream rules on top of the COBS/CRC
+primitives of :mod:`firmware_bridge.framing`: frame boundaries, header and
+body checks, sequence gaps, the firmware clock and reboots
+(:mod:`firmware_bridge.timebase`).  It accepts the byte stream cut anywhere:
+``feed()`` a byte at a time or megabytes at once and the frames and counters
+come out the same.  It is vectorised with numpy (frames of one encoded length
+are decoded as the rows of one array), so the same code serves a live port and
+a one-hour replay.  Damage is counted, never raised; after any damage the
+decoder resynchronises at the next 0x00.
+
+:class:`EbikeV1Decoder` is the :class:`~firmware_bridge.decoders.Decoder`:
+frames → SI samples in the bike frame, with host receive times.  The link is
+read-only: it has no poller, so nothing is ever written to a v1 port.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from firmware_bridge import messages as msgs
+from firmware_bridge.decoders import (
+    DeviceInfo,
+    Poller,
+    Telemetry,
+    TimedMessage,
+    register_decoder,
+)
+from firmware_bridge.framing import (
+    MAX_ENCODED,
+    MIN_ENCODED,
+    cobs_decode,
+    cobs_decode_rows,
+    crc16,
+    crc16_rows,
+)
+from firmware_bridge.messages import ESTIMATE_DTYPE, SENSOR_DTYPE, MessageType
+from firmware_bridge.samples import DEFAULT_MOUNT, Mount, estimate_to_si, sensor_to_si
+from firmware_bridge.timebase import NOT_HELLO, FirmwareClock
+
+PROTOCOL = "ebike-v1"
+
+
+@dataclass(slots=True)
+class FrameCounters:
+    """Running totals of a :class:`FrameDecoder`.
+
+    Every non-empty run of bytes between two 0x00 is exactly one of: a good
+    frame of a known type, an unknown type, or a bad frame (one reason each).
+    """
+
+    bytes_seen: int = 0
+    sensor: int = 0
+    hello: int = 0
+    estimate: int = 0
+    log: int = 0
+    unknown_type: int = 0
+    bad_cobs: int = 0
+    bad_crc: int = 0
+    bad_length: int = 0
+    bad_version: int = 0
+    bad_range: int = 0
+    extended: int = 0  # 1.1: good frames with a body longer than their layout (extra bytes ignored)
+    lost_frames: int = 0
+    duplicate_frames: int = 0
+    reboots: int = 0
+    clock_wraps: int = 0
+    clock_glitches: int = 0  # single frames stamped off the clock (not reboots)
+    pending_bytes: int = 0
+
+    @property
+    def good_frames(self) -> int:
+        return self.sensor + self.hello + self.estimate + self.log
+
+    @property
+    def bad_frames(self) -> int:
+        return self.bad_cobs + self.bad_crc + self.bad_length + self.bad_version + self.bad_range
+
+    @property
+    def frames_seen(self) -> int:
+        return self.good_frames + self.unknown_type + self.bad_frames
+
+    def as_dict(self) -> dict[str, int]:
+        out = {name: getattr(self, name) for name in self.__slots__}
+        out["bad_frames"] = self.bad_frames
+        out["good_frames"] = self.good_frames
+        return out
+
+
+def _i64() -> np.ndarray:
+    return np.zeros(0, np.int64)
+
+
+
+@dataclass(frozen=True, slots=True)
+class FrameBatch:
+    """Frames completed by one ``feed()``: high-rate types as arrays, others as objects.
+
+    ``*_time_us`` is the unwrapped firmware clock, ``*_segment`` the reboot
+    segment, ``*_end`` the stream offset of the frame's 0x00 delimiter.
+    ``sensor_lost`` / ``sensor_bad`` attribute every lost and bad frame to the
+    next SENSOR sample, so link health can be binned on the sample clock.
+    """
+
+    sensor: np.ndarray = field(default_factory=lambda: np.zeros(0, SENSOR_DTYPE))
+    sensor_time_us: np.ndarray = field(default_factory=_i64)
+    sensor_segment: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    sensor_end: np.ndarray = field(default_factory=_i64)
+    sensor_ordinal: np.ndarray = field(default_factory=_i64)
+    sensor_lost: np.ndarray = field(default_factory=_i64)  # frames lost just before this sample
+    sensor_bad: np.ndarray = field(default_factory=_i64)  # bad frames since the previous sample
+    estimate: np.ndarray = field(default_factory=lambda: np.zeros(0, ESTIMATE_DTYPE))
+    estimate_time_us: np.ndarray = field(default_factory=_i64)
+    estimate_ordinal: np.ndarray = field(default_factory=_i64)
+    others: tuple[TimedMessage, ...] = ()
+    reboot_times_us: tuple[int, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.sensor) + len(self.estimate) + len(self.others)
+
+    def messages(self) -> list[msgs.Message]:
+        """All decoded messages in stream order, as dataclasses (slow; for tests and tools)."""
+        items: list[tuple[int, msgs.Message]] = []
+        items += zip(self.sensor_ordinal.tolist(), msgs.sensor_messages(self.sensor), strict=True)
+        items += zip(
+            self.estimate_ordinal.tolist(), msgs.estimate_messages(self.estimate), strict=True
+        )
+        items += [(m.ordinal, m.message) for m in self.others]
+        items.sort(key=lambda item: item[0])
+        return [m for _, m in items]
+
+
+_LOW_RATE_TYPES = (int(MessageType.HELLO), int(MessageType.LOG))
+_KNOWN_TYPES = tuple(int(t) for t in MessageType)
+# plain ints: comparing numpy arrays with IntEnum members goes through enum machinery
+_PAYLOAD_SIZE = {int(t): n for t, n in msgs.PAYLOAD_SIZE.items()}
+_MIN_SIZE = {int(t): n for t, n in msgs.MIN_PAYLOAD_SIZE.items()}
+_LOG = int(MessageType.LOG)
+_HELLO = int(MessageType.HELLO)
+
+
+_NOTHING = FrameBatch()
+
+
+class FrameDecoder:
+    """Incremental decoder: ``feed(bytes) -> FrameBatch``, ``flush()`` at end of stream."""
+
+    def __init__(self) -> None:
+        self.counters = FrameCounters()
+        self._pending = bytearray()
+        self._discarding = False  # the pending run outgrew any frame: skip to the next 0x00
+        self._offset = 0  # stream offset of the first byte not yet fed
+        self._ordinal = 0
+        self._last_seq: int | None = None
+        self._clock = FirmwareClock()
+        self._lost_carry = 0  # lost / bad frames not yet attributed to a SENSOR sample
+        self._bad_carry = 0
+
+    @property
+    def offset(self) -> int:
+        """Stream offset of the next byte to be fed (= bytes fed so far)."""
+        return self._offset
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes after the last 0x00 waiting for their delimiter."""
+        return len(self._pending)
+
+    def feed(self, data: bytes | bytearray | memoryview) -> FrameBatch:
+        data = bytes(data)
+        c = self.counters
+        c.bytes_seen += len(data)
+        base = self._offset - len(self._pending)
+        self._offset += len(data)
+        arr = np.frombuffer(data, np.uint8)
+        zeros = np.flatnonzero(arr == 0)
+        if zeros.size == 0:
+            self._grow_pending(data)
+            return FrameBatch()
+        tail = data[zeros[-1] + 1 :]
+        skip_first = self._discarding
+        if self._pending:
+            buf = np.concatenate([np.frombuffer(bytes(self._pending), np.uint8), arr])
+            zeros = zeros + len(self._pending)
+        else:
+            buf = arr
+        self._pending = bytearray()
+        self._discarding = False
+        ends = zeros
+        starts = np.empty_like(ends)
+        starts[0] = 0
+        starts[1:] = ends[:-1] + 1
+        lengths = ends - starts
+        if skip_first:
+            lengths[0] = 0  # the overflowing run was already counted
+        keep = lengths > 0
+        batch = self._decode_segments(buf, starts[keep], lengths[keep], base)
+        self._grow_pending(tail)
+        return batch
+
+    def flush(self) -> int:
+        """End of stream: count an unterminated last frame as bad; return its size in bytes."""
+        size = len(self._pending)
+        if self._pending and not self._discarding:
+            self.counters.bad_length += 1
+        self._pending = bytearray()
+        self._discarding = False
+        self.counters.pending_bytes = 0
+        return size
+
+    # -- internals -------------------------------------------------------------------------
+
+    def _grow_pending(self, data: bytes) -> None:
+        if self._discarding:
+            return
+        self._pending += data
+        if len(self._pending) > MAX_ENCODED:
+            self.counters.bad_length += 1
+            self._bad_carry += 1
+            self._ordinal += 1
+            self._pending = bytearray()
+            self._discarding = True
+        self.counters.pending_bytes = len(self._pending)
+
+    def _decode_segments(
+        self, buf: np.ndarray, starts: np.ndarray, lengths: np.ndarray, base: int
+    ) -> FrameBatch:
+        c = self.counters
+        n_seg = starts.size
+        ordinals = self._ordinal + np.arange(n_seg, dtype=np.int64)
+        self._ordinal += n_seg
+        ends = base + starts + lengths  # stream offset of each delimiter
+        size_ok = (lengths >= MIN_ENCODED) & (lengths <= MAX_ENCODED)
+        c.bad_length += int(n_seg - np.count_nonzero(size_ok))
+
+        # Decode every valid-size segment, grouped by encoded length.
+        pay_ord: list[np.ndarray] = []
+        pay_end: list[np.ndarray] = []
+        pay_rows: list[np.ndarray] = []
+        irregular: list[tuple[int, int, bytes]] = []  # (ordinal, end, payload) of odd lengths
+        for length in np.unique(lengths[size_ok]).tolist():
+            sel = np.flatnonzero(lengths == length)
+            rows = buf[starts[sel, None] + np.arange(length)]
+            ok, has_ff, decoded = cobs_decode_rows(rows)
+            c.bad_cobs += int(np.count_nonzero(~ok))
+            regular = ok & ~has_ff
+            for i in np.flatnonzero(ok & has_ff).tolist():
+                raw = cobs_decode(rows[i].tobytes())
+                irregular.append((int(ordinals[sel[i]]), int(ends[sel[i]]), raw))
+            if np.any(regular):
+                dec = decoded[regular]
+                crc_ok = crc16_rows(dec[:, :-2]) == (
+                    dec[:, -2].astype(np.uint16) | (dec[:, -1].astype(np.uint16) << 8)
+                )
+                c.bad_crc += int(np.count_nonzero(~crc_ok))
+                pay_ord.append(ordinals[sel[regular][crc_ok]])
+                pay_end.append(ends[sel[regular][crc_ok]])
+                pay_rows.append(dec[crc_ok, :-2])
+
+        singles: list[tuple[int, int, bytes]] = []
+        for ordinal, end, raw in irregular:
+            if len(raw) < 2 or crc16(raw[:-2]) != int.from_bytes(raw[-2:], "little"):
+                c.bad_crc += 1
+            else:
+                singles.append((ordinal, end, raw[:-2]))
+
+        return self._classify(pay_ord, pay_end, pay_rows, singles,
+                              first=int(ordinals[0]) if n_seg else 0, n_seg=n_seg)
+
+    def _attribute(
+        self, first: int, n_seg: int, not_bad: np.ndarray, lost_at: np.ndarray,
+        lost_n: np.ndarray, sensor_ordinal: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Attribute lost and bad frames to the next SENSOR sample (carrying the remainder).
+
+        Returns ``(sensor_lost, sensor_bad)``, one entry per SENSOR sample.
+        """
+        bad = np.ones(n_seg, np.int64)
+        bad[not_bad - first] = 0
+        lost = np.zeros(n_seg, np.int64)
+        lost[lost_at - first] = lost_n
+        cum_bad, cum_lost = np.cumsum(bad), np.cumsum(lost)
+        idx = sensor_ordinal - first
+        if idx.size == 0:
+            self._bad_carry += int(cum_bad[-1]) if n_seg else 0
+            self._lost_carry += int(cum_lost[-1]) if n_seg else 0
+            return _i64(), _i64()
+        at_bad, at_lost = cum_bad[idx], cum_lost[idx]
+        sensor_bad, sensor_lost = _steps(at_bad), _steps(at_lost)
+        sensor_bad[0] += self._bad_carry
+        sensor_lost[0] += self._lost_carry
+        self._bad_carry = int(cum_bad[-1] - at_bad[-1])
+        self._lost_carry = int(cum_lost[-1] - at_lost[-1])
+        return sensor_lost, sensor_bad
+
+    def _classify(
+        self,
+        pay_ord: list[np.ndarray],
+        pay_end: list[np.ndarray],
+        pay_rows: list[np.ndarray],
+        singles: list[tuple[int, int, bytes]],
+        *,
+        first: int,
+        n_seg: int,
+    ) -> FrameBatch:
+        """Check headers and bodies, track sequence and clock, split by type.
+
+        ``first``/``n_seg``: ordinals of this feed's segments, for attributing
+        bad and lost frames to samples.
+        """
+        c = self.counters
+        nothing = _NOTHING
+        # Header fields of every CRC-valid payload, in stream order.
+        heads = [(o, e, r[:, :8]) for o, e, r in zip(pay_ord, pay_end, pay_rows, strict=True)]
+        ordinal = np.concatenate([o for o, _, _ in heads] + [np.array([s[0] for s in singles], np.int64)])
+        if ordinal.size == 0:
+            self._bad_carry += n_seg
+            return nothing
+        head = np.concatenate(
+            [h for _, _, h in heads]
+            + [np.frombuffer(b"".join(s[2][:8] for s in singles), np.uint8).reshape(-1, 8)]
+        )
+        size = np.concatenate(
+            [np.full(r.shape[0], r.shape[1], np.int64) for r in pay_rows]
+            + [np.array([len(s[2]) for s in singles], np.int64)]
+        )
+        group = np.concatenate(
+            [np.full(r.shape[0], g, np.int64) for g, r in enumerate(pay_rows)]
+            + [np.full(len(singles), -1, np.int64)]
+        )
+        row = np.concatenate(
+            [np.arange(r.shape[0], dtype=np.int64) for r in pay_rows]
+            + [np.arange(len(singles), dtype=np.int64)]
+        )
+        if ordinal.size > 1 and np.any(ordinal[1:] < ordinal[:-1]):  # several groups interleave
+            order = np.argsort(ordinal, kind="stable")
+            ordinal, head, size, group, row = (ordinal[order], head[order], size[order],
+                                               group[order], row[order])
+
+        version_ok = head[:, 0] == msgs.PROTOCOL_VERSION
+        c.bad_version += int(np.count_nonzero(~version_ok))
+        size_ok = size <= msgs.MAX_PAYLOAD
+        c.bad_length += int(np.count_nonzero(version_ok & ~size_ok))
+        tracked = version_ok & size_ok
+        if not tracked.all():
+            ordinal, head, size, group, row = (
+                ordinal[tracked], head[tracked], size[tracked], group[tracked], row[tracked]
+            )
+        if ordinal.size == 0:
+            self._bad_carry += n_seg
+            return nothing
+        mtype = head[:, 1]
+        seq = head[:, 2].astype(np.int64) | (head[:, 3].astype(np.int64) << 8)
+        t_us = head[:, 4:8].copy().view("<u4").reshape(-1)
+
+        hello_boot = np.full(mtype.shape, NOT_HELLO, np.int64)
+        for k in np.flatnonzero((mtype == _HELLO) & (size >= msgs.HELLO_V10_PAYLOAD)).tolist():
+            g, r = int(group[k]), int(row[k])
+            payload = pay_rows[g][r] if g >= 0 else np.frombuffer(singles[r][2], np.uint8)
+            full = msgs.PAYLOAD_SIZE[MessageType.HELLO]
+            hello_boot[k] = (int.from_bytes(payload[full - 4 : full].tobytes(), "little")
+                             if payload.size >= full else 0)
+        ticks = self._clock.unwrap(t_us, seq, hello_boot=hello_boot)
+        c.reboots = self._clock.reboots
+        c.clock_wraps = self._clock.wraps
+        c.clock_glitches = self._clock.glitches
+        gaps = self._track_sequence(seq, ticks.new_segment)
+
+        # Body checks per type.
+        expected = np.full(mtype.shape, -1, np.int64)
+        for t, n in _MIN_SIZE.items():
+            expected[mtype == t] = n
+        is_log = mtype == _LOG
+        length_ok = np.where(
+            is_log,
+            (size >= msgs.LOG_MIN_PAYLOAD) & (size <= msgs.LOG_MAX_PAYLOAD),
+            (expected < 0) | (size >= expected),
+        )
+        known = _is_one_of(mtype, _KNOWN_TYPES)
+        c.unknown_type += int(np.count_nonzero(~known))
+        c.bad_length += int(np.count_nonzero(known & ~length_ok))
+        good = known & length_ok
+        # 1.1: a body longer than its layout is decoded; its extra bytes are ignored and counted
+        full = np.full(mtype.shape, 1 << 30, np.int64)
+        for t, n in _PAYLOAD_SIZE.items():
+            full[mtype == t] = n
+        c.extended += int(np.count_nonzero(good & ~is_log & (size > full)))
+
+        def rows_of(kind: MessageType) -> tuple[np.ndarray, np.ndarray]:
+            sel = np.flatnonzero(good & (mtype == int(kind)))
+            width = _PAYLOAD_SIZE[int(kind)]
+            out = np.empty((sel.size, width), np.uint8)
+            for g in np.unique(group[sel]).tolist():
+                part = sel[group[sel] == g]
+                if g >= 0:
+                    out[np.searchsorted(sel, part)] = pay_rows[g][row[part], :width]
+                else:
+                    for k in part.tolist():
+                        out[np.searchsorted(sel, k)] = np.frombuffer(
+                            singles[row[k]][2][:width], np.uint8)
+            return sel, out
+
+        end_all = np.empty(ordinal.size, np.int64)
+        for g, e in enumerate(pay_end):
+            m = group == g
+            end_all[m] = e[row[m]]
+        m = group == -1
+        if np.any(m):
+            end_all[m] = np.array([singles[r][1] for r in row[m].tolist()], np.int64)
+
+        sel_s, sensor_rows = rows_of(MessageType.SENSOR)
+        sensor = np.ascontiguousarray(sensor_rows).view(SENSOR_DTYPE).reshape(-1)
+        range_ok = msgs.gyro_code(sensor["ranges"]) != msgs.RESERVED_GYRO_CODE
+        c.bad_range += int(np.count_nonzero(~range_ok))
+        sel_s, sensor = sel_s[range_ok], sensor[range_ok]
+        c.sensor += sensor.size
+
+        sel_e, est_rows = rows_of(MessageType.ESTIMATE)
+        estimate = np.ascontiguousarray(est_rows).view(ESTIMATE_DTYPE).reshape(-1)
+        c.estimate += estimate.size
+
+        others: list[TimedMessage] = []
+        for k in np.flatnonzero(good & _is_one_of(mtype, _LOW_RATE_TYPES)).tolist():
+            g, r = int(group[k]), int(row[k])
+            payload = pay_rows[g][r].tobytes() if g >= 0 else singles[r][2]
+            message = msgs.decode(payload)
+            if isinstance(message, msgs.Hello):
+                c.hello += 1
+            else:
+                c.log += 1
+            others.append(
+                TimedMessage(int(ordinal[k]), int(ticks.time_us[k]), int(ticks.segment[k]), message)
+            )
+
+        not_bad = np.sort(np.concatenate([
+            ordinal[~known], ordinal[sel_s], ordinal[sel_e],
+            np.array([m.ordinal for m in others], np.int64),
+        ]))
+        has_gap = gaps > 0
+        sensor_ordinal = ordinal[sel_s]
+        sensor_lost, sensor_bad = self._attribute(
+            first, n_seg, not_bad, ordinal[has_gap], gaps[has_gap], sensor_ordinal)
+        return FrameBatch(
+            sensor=sensor,
+            sensor_time_us=ticks.time_us[sel_s],
+            sensor_segment=ticks.segment[sel_s],
+            sensor_end=end_all[sel_s],
+            sensor_ordinal=sensor_ordinal,
+            sensor_lost=sensor_lost,
+            sensor_bad=sensor_bad,
+            estimate=estimate,
+            estimate_time_us=ticks.time_us[sel_e],
+            estimate_ordinal=ordinal[sel_e],
+            others=tuple(others),
+            reboot_times_us=tuple(ticks.time_us[ticks.new_segment].tolist()),
+        )
+
+    def _track_sequence(self, seq: np.ndarray, new_segment: np.ndarray) -> np.ndarray:
+        """Count gaps and duplicates; return the frames lost just before each frame."""
+        prev = np.empty_like(seq)
+        prev[1:] = seq[:-1]
+        prev[0] = seq[0] - 1 if self._last_seq is None else self._last_seq
+        step = (seq - prev) % 65536
+        step[new_segment] = 1  # a reboot restarts the sequence: nothing was lost
+        gaps = np.maximum(step - 1, 0)
+        self.counters.lost_frames += int(np.sum(gaps))
+        self.counters.duplicate_frames += int(np.count_nonzero(step == 0))
+        self._last_seq = int(seq[-1])
+        return gaps
+
+
+def _steps(cumulative: np.ndarray) -> np.ndarray:
+    """First differences with the first value kept (np.diff(prepend=0), without its cost)."""
+    out = np.empty_like(cumulative)
+    out[0] = cumulative[0]
+    np.subtract(cumulative[1:], cumulative[:-1], out=out[1:])
+    return out
+
+
+def _is_one_of(values: np.ndarray, choices: tuple[int, ...] | np.ndarray) -> np.ndarray:
+    """``np.isin`` for a handful of choices, without its fixed cost on small arrays."""
+    out = np.zeros(values.shape, bool)
+    for choice in choices:
+        out |= values == choice
+    return out
+
+
+@register_decoder(PROTOCOL)
+class EbikeV1Decoder:
+    """Protocol ``ebike-v1``: byte stream → SI telemetry (a :class:`Decoder`)."""
+
+    protocol = PROTOCOL
+
+    def __init__(self, *, mount: Mount | str | None = None, poll: bool = False) -> None:
+        mount = DEFAULT_MOUNT if mount is None else mount
+        self.mount = mount if isinstance(mount, Mount) else Mount.parse(mount)
+        self.frames = FrameDecoder()
+        self.device = DeviceInfo()
+
+    @property
+    def counters(self) -> FrameCounters:
+        return self.frames.counters
+
+    def poller(self) -> Poller | None:
+        return None  # the bike's link is one-way: never write to it
+
+    def feed(self, data: bytes, host_ns: int = -1) -> Telemetry:
+        """Decode one read; every frame it completes gets ``host_ns``."""
+        return self.feed_chunks([data], [host_ns])
+
+    def feed_chunks(self, chunks: Sequence[bytes], host_ns: Sequence[int] | np.ndarray
+                    ) -> Telemetry:
+        """Decode several reads at once (replay); host times map back per frame."""
+        start = self.frames.offset
+        batch = self.frames.feed(b"".join(chunks))
+        host = np.asarray(host_ns, np.int64)
+        if len(chunks) == 1:
+            frame_host = np.full(batch.sensor.shape[0], host[0] if host.size else -1, np.int64)
+        else:
+            ends = start + np.cumsum([len(c) for c in chunks])
+            frame_host = host[np.searchsorted(ends, batch.sensor_end, side="right")]
+        samples = sensor_to_si(
+            batch.sensor, batch.sensor_time_us, batch.sensor_segment,
+            mount=self.mount, host_ns=frame_host, lost_before=batch.sensor_lost,
+            bad_before=batch.sensor_bad,
+        )
+        estimates = estimate_to_si(batch.estimate, batch.estimate_time_us)
+        hellos = tuple(m for m in batch.others if isinstance(m.message, msgs.Hello))
+        logs = tuple(m for m in batch.others if isinstance(m.message, msgs.Log))
+        for h in hellos:
+            self._note_hello(h.message)  # type: ignore[arg-type]
+        return Telemetry(
+            samples, estimates, hellos, logs,
+            tuple(t * 1000 for t in batch.reboot_times_us),
+        )
+
+    def flush(self) -> int:
+        """End of stream; returns the size of an unterminated last frame (0 if none)."""
+        return self.frames.flush()
+
+    def _note_hello(self, hello: msgs.Hello) -> None:
+        self.device = DeviceInfo(
+            hello.version_text, hello.device_name, hello.sample_rate_hz,
+            hello.wheel_circumference_mm, hello.ticks_per_rev, hello.sends_estimate,
+            hello.boot_id,
+        )
