@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ebike_viz.config import Config
-from ebike_viz.observer import ShadowObserver
+from ebike_viz.estimators.paper import PaperObserver
 
 
 def ride(n: int, rate: int, *, jitter: bool, seed: int = 0) -> SimpleNamespace:
@@ -28,7 +28,8 @@ def ride(n: int, rate: int, *, jitter: bool, seed: int = 0) -> SimpleNamespace:
         segment=np.zeros(n, np.int32),
         accel_mps2=np.array([0.3, 0.0, 9.81]) + rng.normal(0, 0.8, (n, 3)),
         gyro_radps=rng.normal(0, 0.05, (n, 3)),
-        speed_mps=5.0 + rng.normal(0, 0.2, n),
+        wheel_speed_mps=5.0 + rng.normal(0, 0.2, n),
+        status=np.zeros(n, np.uint8),
     )
 
 
@@ -43,7 +44,7 @@ def main() -> None:
         chunk = ride(n, args.rate, jitter=jitter)
         times = []
         for _ in range(args.repeat):
-            obs = ShadowObserver(Config())
+            obs = PaperObserver(Config())
             t0 = time.perf_counter()
             est = obs.process(chunk)
             times.append(time.perf_counter() - t0)
@@ -53,7 +54,7 @@ def main() -> None:
         print(f"batch, {label}: {n} samples in {best:.2f} s (first run {first:.2f} s) = "
               f"{n / best / 1e6:.2f} M samples/s")
     chunk = ride(20_010, args.rate, jitter=False)
-    obs = ShadowObserver(Config())
+    obs = PaperObserver(Config())
     lat = []
     for i in range(0, 20_000, 10):
         part = SimpleNamespace(**{k: v[i : i + 10] for k, v in vars(chunk).items()})

@@ -15,19 +15,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ebike_viz.config import AssistConfig, BikeConfig
+from ebike_viz.config import AssistConfig, BikeConfig, Config
+from ebike_viz.estimators.base import Estimates
 from ebike_viz.frames import GRAVITY_MPS2
+from firmware_bridge.columns import ColumnBatch, column
 
 
 @dataclass(frozen=True, slots=True)
-class AssistForces:
+class AssistForces(ColumnBatch):
     """Per-sample assist force, newtons."""
 
-    mass_N: np.ndarray  # η·M·a
-    gravity_N: np.ndarray  # −M′·x̂3
-    friction_N: np.ndarray  # f_r·M′·√(g² − x̂3²)
-    demand_N: np.ndarray  # the sum, eq. (2)
-    motor_force_N: np.ndarray  # the command after the limits
+    mass_N: np.ndarray = column()  # η·M·a
+    gravity_N: np.ndarray = column()  # −M′·x̂3
+    friction_N: np.ndarray = column()  # f_r·M′·√(g² − x̂3²)
+    demand_N: np.ndarray = column()  # the sum, eq. (2)
+    motor_force_N: np.ndarray = column()  # the command after the limits
 
 
 def assist_command(
@@ -51,3 +53,12 @@ def assist_command(
     lower = -assist.max_force_N if assist.allow_regen else 0.0
     command = np.clip(command, lower, assist.max_force_N)
     return AssistForces(mass, gravity, friction, demand, command)
+
+
+def assist_for(estimates: Estimates, wheel_speed_mps: np.ndarray, config: Config) -> AssistForces:
+    """The shadow command of any estimator: eq. (2) from its acceleration and ĝ3.
+
+    The one place the assist command is computed; every estimator gets its own.
+    """
+    return assist_command(estimates.accel_mps2, estimates.gravity_mps2[:, 2], wheel_speed_mps,
+                          assist=config.assist, bike=config.bike)

@@ -36,12 +36,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ebike_viz.errors import ConfigError
 from firmware_bridge.errors import MountError
-from firmware_bridge.samples import Mount
-
-
-class ConfigError(ValueError):
-    """A configuration file or override that cannot be used; the message names the key."""
+from firmware_bridge.samples import DEFAULT_MOUNT, Mount
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,7 +60,7 @@ class AssistConfig:
 
 @dataclass(frozen=True, slots=True)
 class ImuConfig:
-    mount: str = "+x,+y,+z"
+    mount: str = DEFAULT_MOUNT
 
 
 @dataclass(frozen=True, slots=True)

@@ -27,6 +27,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from ebike_viz.config import Config
+from ebike_viz.errors import UsageError
 from firmware_bridge.columns import ColumnBatch, column
 
 
@@ -66,6 +67,11 @@ class Estimates(ColumnBatch):
     accel_mps2: np.ndarray = column()  # longitudinal acceleration along the direction of travel
     restart: np.ndarray = column(np.bool_)  # the estimator (re)started at this sample
 
+    @property
+    def state(self) -> np.ndarray:
+        """``(n, 5)`` x̂ = [ĝ1, ĝ2, ĝ3, â_lpf, v̂], the paper's state vector (a copy)."""
+        return np.column_stack([self.gravity_mps2, self.a_lpf_mps2, self.speed_mps])
+
 
 @runtime_checkable
 class Estimator(Protocol):
@@ -88,7 +94,7 @@ ENTRY_POINT_GROUP = "ebike_viz.estimators"
 DEFAULT_ESTIMATORS = ("paper",)
 
 
-class UnknownEstimatorError(ValueError):
+class UnknownEstimatorError(UsageError):
     """An estimator name that nothing registered."""
 
 

@@ -1,4 +1,7 @@
-"""The paper's 5-state observer (section IV), discretised exactly, in shadow mode.
+"""Estimator ``paper``: the paper's 5-state observer (section IV), discretised exactly.
+
+This is what a firmware implementing the paper runs, so shadow mode must
+reproduce it: it stays exactly as the paper has it (docs/observer.md).
 
 State x = [g_s1, g_s2, g_s3, a_lpf, v] in the paper's sensor frame (see
 :mod:`ebike_viz.frames`).  With L = L_Ω + L̄ the observer (11) splits into two
@@ -22,13 +25,12 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, fields
-from typing import Protocol
 
 import numpy as np
 from scipy.signal import lfilter
 
-from ebike_viz.assist import assist_command
 from ebike_viz.config import Config
+from ebike_viz.estimators.base import Estimates, SampleChunk, register_estimator, restart_mask
 from ebike_viz.frames import paper_accel, paper_gyro, roll_pitch_from_gravity, yaw_rate
 
 #: R of section IV: the restructured output rows acting on [x3, x4, x5].
@@ -135,44 +137,6 @@ def design_gains(alpha: float, pole_radius: float, ell: float) -> ObserverGains:
     )
 
 
-class SampleChunk(Protocol):
-    """What :meth:`ShadowObserver.process` reads (e.g. ``firmware_bridge.samples.SensorSamples``)."""
-
-    time_ns: np.ndarray  # int64 (n,)
-    segment: np.ndarray  # int (n,)
-    accel_mps2: np.ndarray  # (n, 3) specific force, bike frame FLU
-    gyro_radps: np.ndarray  # (n, 3) body rate, bike frame FLU
-    speed_mps: np.ndarray  # (n,) wheel speed
-
-
-@dataclass(frozen=True, slots=True)
-class Estimates:
-    """Per-sample outputs of the observer and the shadow assist command."""
-
-    state: np.ndarray  # (n, 5) x̂ = [g_s1, g_s2, g_s3, a_lpf, v], SI
-    roll_rad: np.ndarray  # θ from ĝ_s
-    pitch_rad: np.ndarray  # ψ from ĝ_s
-    yaw_rate_radps: np.ndarray  # eq. (16)
-    accel_mps2: np.ndarray  # eq. (17)
-    speed_mps: np.ndarray  # x̂5 (a view of state[:, 4])
-    mass_N: np.ndarray
-    gravity_N: np.ndarray
-    friction_N: np.ndarray
-    demand_N: np.ndarray  # eq. (2), unlimited
-    motor_force_N: np.ndarray  # shadow command after the controller limits
-    restart: np.ndarray  # bool: observer (re)initialised at this sample
-
-    def __len__(self) -> int:
-        return int(self.state.shape[0])
-
-    def select(self, index: np.ndarray | slice) -> Estimates:
-        return Estimates(*(getattr(self, f.name)[index] for f in fields(self)))
-
-    @classmethod
-    def concat(cls, parts: list[Estimates]) -> Estimates:
-        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
-
-
 @dataclass(slots=True)
 class _Held:
     """Observer state between chunks: modal coordinates and the last sample time."""
@@ -184,7 +148,8 @@ class _Held:
     segment: int
 
 
-class ShadowObserver:
+@register_estimator("paper")
+class PaperObserver:
     """Stateful observer: ``process(chunk)`` returns the estimates of that chunk.
 
     The same results (to rounding) whatever the chunking: one call for a
@@ -194,6 +159,8 @@ class ShadowObserver:
     â_lpf = 0, v̂ = wheel speed.  Shorter gaps are bridged exactly, holding the
     sample after the gap over it.
     """
+
+    name = "paper"
 
     def __init__(self, config: Config | None = None) -> None:
         self.config = config or Config()
@@ -240,7 +207,7 @@ class ShadowObserver:
         n = t.size
         accel = np.asarray(chunk.accel_mps2, float).reshape(n, 3)
         gyro = np.asarray(chunk.gyro_radps, float).reshape(n, 3)
-        speed = np.asarray(chunk.speed_mps, float).reshape(n)
+        speed = np.asarray(chunk.wheel_speed_mps, float).reshape(n)
         segment = np.asarray(chunk.segment, np.int64).reshape(n)
         if n <= _BLOCK_SAMPLES:
             return self._process(t, accel, gyro, speed, segment)
@@ -271,16 +238,10 @@ class ShadowObserver:
         m3 = accel_s[:, 2] - centripetal_z
 
         # Where the observer starts afresh, and the step h before every other sample.
-        prev_t = np.empty(n, np.int64)
-        prev_seg = np.empty(n, np.int64)
-        if n:
-            prev_t[1:], prev_seg[1:] = t[:-1], segment[:-1]
-            if self._held is None:
-                prev_t[0], prev_seg[0] = t[0], segment[0] - 1
-            else:
-                prev_t[0], prev_seg[0] = self._held.time_ns, self._held.segment
-        step_ns = t - prev_t
-        restart = (segment != prev_seg) | (step_ns > self._max_gap_ns) | (step_ns < 0)
+        held = self._held
+        restart, step_ns = restart_mask(
+            t, segment, prev_time_ns=None if held is None else held.time_ns,
+            prev_segment=None if held is None else held.segment, max_gap_ns=self._max_gap_ns)
 
         state = np.empty((n, 5))
         starts = np.flatnonzero(restart).tolist()
@@ -301,13 +262,10 @@ class ShadowObserver:
         roll, pitch = roll_pitch_from_gravity(state[:, :3])
         yaw = yaw_rate(omega, roll, pitch)
         accel = state[:, 2] - accel_s[:, 2] + centripetal_z  # eq. (17)
-        forces = assist_command(
-            accel, state[:, 2], speed, assist=self.config.assist, bike=self.config.bike
-        )
         return Estimates(
-            state, roll, pitch, yaw, accel, state[:, 4], forces.mass_N,
-            forces.gravity_N, forces.friction_N, forces.demand_N, forces.motor_force_N,
-            restart,
+            gravity_mps2=state[:, :3], a_lpf_mps2=state[:, 3], speed_mps=state[:, 4],
+            roll_rad=roll, pitch_rad=pitch, yaw_rate_radps=yaw, accel_mps2=accel,
+            restart=restart,
         )
 
     # -- internals ---------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """Independent references for observer tests: the paper's continuous observer, term by term.
 
-Nothing here shares code with ebike_viz.observer beyond the gains under test:
+Nothing here shares code with ebike_viz.estimators.paper beyond the gains under test:
 the derivative is eq. (11) written with A, L = L_Ω + L̄, C, û and v̂ exactly as
 section III–IV print them (C in its restructured, consistent form).
 """
@@ -48,7 +48,7 @@ def rk4_observer(chunk, gains, x0: np.ndarray, *, substeps: int = 100) -> np.nda
     x = np.array(x0, float)
     out = [x.copy()]
     for k in range(1, len(chunk.time_ns)):
-        f = continuous_observer(gains, a_s[k], om[k], float(chunk.speed_mps[k]))
+        f = continuous_observer(gains, a_s[k], om[k], float(chunk.wheel_speed_mps[k]))
         dt = (int(chunk.time_ns[k]) - int(chunk.time_ns[k - 1])) * 1e-9 / substeps
         for _ in range(substeps):
             k1 = f(x)
@@ -67,7 +67,8 @@ def chunk_of(time_ns, accel, gyro, speed, segment=None) -> SimpleNamespace:
         segment=np.zeros(n, np.int64) if segment is None else np.asarray(segment),
         accel_mps2=np.broadcast_to(np.asarray(accel, float), (n, 3)).copy(),
         gyro_radps=np.broadcast_to(np.asarray(gyro, float), (n, 3)).copy(),
-        speed_mps=np.broadcast_to(np.asarray(speed, float), (n,)).copy(),
+        wheel_speed_mps=np.broadcast_to(np.asarray(speed, float), (n,)).copy(),
+        status=np.zeros(n, np.uint8),
     )
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from ebike_viz.config import Config
+from ebike_viz.estimators.paper import PaperObserver
 from ebike_viz.frames import (
     GRAVITY_MPS2,
     paper_accel,
@@ -14,14 +15,13 @@ from ebike_viz.frames import (
     world_from_bike,
     yaw_rate,
 )
-from ebike_viz.observer import ShadowObserver
 from tests.ebike_viz.observer_reference import chunk_of, still_specific_force
 
 
 def settle(accel, gyro, seconds=40.0):
     n = int(seconds * 200)
     chunk = chunk_of(np.arange(n) * 5_000_000, accel, gyro, [0.0])
-    return ShadowObserver(Config()).process(chunk)
+    return PaperObserver(Config()).process(chunk)
 
 
 def test_still_and_level_gives_minus_g_on_x_s():

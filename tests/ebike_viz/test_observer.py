@@ -9,9 +9,11 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ebike_viz.assist import assist_for
 from ebike_viz.config import Config, ObserverConfig, config_from_dict
+from ebike_viz.estimators.base import Estimates
+from ebike_viz.estimators.paper import PaperObserver, butterworth_poles, design_gains, n_matrix
 from ebike_viz.frames import GRAVITY_MPS2, paper_accel, paper_gyro
-from ebike_viz.observer import ShadowObserver, butterworth_poles, design_gains, n_matrix
 from tests.ebike_viz.observer_reference import chunk_of as make_chunk
 from tests.ebike_viz.observer_reference import (
     continuous_observer,
@@ -72,7 +74,7 @@ def test_error_dynamics_of_the_paper_match_the_gains():
 def test_discrete_update_matches_fine_step_integration(steps_us):
     rng = np.random.default_rng(7)
     chunk = random_ride(rng, 240, step_us=steps_us)
-    est = ShadowObserver(Config()).process(chunk)
+    est = PaperObserver(Config()).process(chunk)
     ref = rk4_observer(chunk, design_gains(1.0, 1.0, 0.5), est.state[0])
     np.testing.assert_allclose(est.state, ref, atol=1e-10)
 
@@ -81,7 +83,7 @@ def test_fast_poles_and_long_steps_match_too():
     rng = np.random.default_rng(8)
     cfg = Config(observer=ObserverConfig(alpha_rad_s=4.0, pole_radius_rad_s=8.0))
     chunk = random_ride(rng, 120, step_us=(20000, 50000))
-    est = ShadowObserver(cfg).process(chunk)
+    est = PaperObserver(cfg).process(chunk)
     ref = rk4_observer(chunk, design_gains(4.0, 8.0, 0.5), est.state[0], substeps=400)
     np.testing.assert_allclose(est.state, ref, atol=1e-9)
 
@@ -96,24 +98,27 @@ def test_chunking_does_not_change_the_estimates(sizes, seed, jitter):
     rng = np.random.default_rng(seed)
     n = 2500
     chunk = random_ride(rng, n, step_us=(1000, 1001, 999) if jitter else (1000,))
-    whole = ShadowObserver(Config()).process(chunk)
-    obs = ShadowObserver(Config())
+    whole = PaperObserver(Config()).process(chunk)
+    obs = PaperObserver(Config())
     parts, i, k = [], 0, 0
     while i < n:
         size = sizes[k % len(sizes)]
         parts.append(obs.process(slice_chunk(chunk, slice(i, i + size))))
         i += size
         k += 1
-    for name in ("state", "roll_rad", "pitch_rad", "yaw_rate_radps", "accel_mps2", "motor_force_N"):
+    for name in ("state", "roll_rad", "pitch_rad", "yaw_rate_radps", "accel_mps2"):
         got = np.concatenate([getattr(p, name) for p in parts])
         np.testing.assert_allclose(got, getattr(whole, name), atol=1e-9, rtol=0, err_msg=name)
+    np.testing.assert_allclose(
+        assist_for(Estimates.concat(parts), chunk.wheel_speed_mps, Config()).motor_force_N,
+        assist_for(whole, chunk.wheel_speed_mps, Config()).motor_force_N, atol=1e-6, rtol=0)
 
 
 def test_one_sample_at_a_time_equals_one_chunk():
     rng = np.random.default_rng(3)
     chunk = random_ride(rng, 400, step_us=(2000, 2001))
-    whole = ShadowObserver(Config()).process(chunk)
-    obs = ShadowObserver(Config())
+    whole = PaperObserver(Config()).process(chunk)
+    obs = PaperObserver(Config())
     single = np.concatenate([obs.process(slice_chunk(chunk, slice(i, i + 1))).state for i in range(400)])
     np.testing.assert_allclose(single, whole.state, atol=1e-9, rtol=0)
 
@@ -122,8 +127,8 @@ def test_long_ride_in_one_call_equals_blocks():
     """More samples than one internal block, across cumulative-product blocks too."""
     rng = np.random.default_rng(11)
     chunk = random_ride(rng, 40_000, step_us=(1000, 1002))
-    whole = ShadowObserver(Config()).process(chunk)
-    obs = ShadowObserver(Config())
+    whole = PaperObserver(Config()).process(chunk)
+    obs = PaperObserver(Config())
     parts = [obs.process(slice_chunk(chunk, slice(i, i + 3001))).state for i in range(0, 40_000, 3001)]
     np.testing.assert_allclose(np.concatenate(parts), whole.state, atol=1e-9, rtol=0)
 
@@ -131,7 +136,7 @@ def test_long_ride_in_one_call_equals_blocks():
 def test_initialises_from_the_first_accelerometer_sample():
     f = still_specific_force(0.05, 0.1)
     chunk = make_chunk([0], f, [0, 0, 0], [1.5])
-    est = ShadowObserver(Config()).process(chunk)
+    est = PaperObserver(Config()).process(chunk)
     np.testing.assert_allclose(est.state[0], [*paper_accel(f[None])[0], 0.0, 1.5])
     assert est.restart[0]
 
@@ -140,7 +145,7 @@ def test_gap_within_limit_is_bridged_exactly():
     rng = np.random.default_rng(5)
     chunk = random_ride(rng, 200, step_us=(5000,))
     chunk.time_ns[120:] += 300_000_000  # 0.3 s of lost frames before sample 120
-    est = ShadowObserver(Config()).process(chunk)
+    est = PaperObserver(Config()).process(chunk)
     assert not est.restart[1:].any()
     ref = rk4_observer(chunk, design_gains(1.0, 1.0, 0.5), est.state[0], substeps=60)
     np.testing.assert_allclose(est.state, ref, atol=1e-9)
@@ -151,11 +156,11 @@ def test_gap_beyond_limit_and_reboot_restart_the_observer():
     chunk = random_ride(rng, 300, step_us=(5000,))
     chunk.time_ns[100:] += 2_000_000_000  # 2 s outage > max_gap_s = 0.5
     chunk.segment[200:] = 1  # firmware reboot
-    est = ShadowObserver(Config()).process(chunk)
+    est = PaperObserver(Config()).process(chunk)
     assert np.flatnonzero(est.restart).tolist() == [0, 100, 200]
     a_s = paper_accel(chunk.accel_mps2[200])
     w1 = paper_gyro(chunk.gyro_radps[200])[0]
-    v = chunk.speed_mps[200]
+    v = chunk.wheel_speed_mps[200]
     expected = [a_s[0], a_s[1] - v * w1, a_s[2] - 0.5 * w1 * w1, 0.0, v]
     np.testing.assert_allclose(est.state[200], expected)
 
@@ -165,7 +170,7 @@ def test_still_on_a_constant_slope():
     f = still_specific_force(0.0, slope)
     n = 200 * 30
     chunk = make_chunk(np.arange(n) * 5_000_000, f, [0, 0, 0], [0.0])
-    obs = ShadowObserver(Config())
+    obs = PaperObserver(Config())
     obs.set_state([-G, 0, 0, 0, 0], time_ns=-5_000_000)  # starts believing it is level
     est = obs.process(chunk)
     assert np.degrees(est.pitch_rad[-1]) == pytest.approx(4.0, abs=1e-4)
@@ -173,8 +178,9 @@ def test_still_on_a_constant_slope():
     np.testing.assert_allclose(est.state[-1], [*paper_accel(f[None])[0], 0, 0], atol=1e-5)
     assert est.accel_mps2[-1] == pytest.approx(0.0, abs=1e-5)
     # gravity compensation M'·g·sin ψ (no assist when still: min speed)
-    assert est.gravity_N[-1] == pytest.approx(0.9 * 96 * G * np.sin(slope), rel=1e-5)
-    assert est.motor_force_N[-1] == 0.0
+    forces = assist_for(est, chunk.wheel_speed_mps, Config())
+    assert forces.gravity_N[-1] == pytest.approx(0.9 * 96 * G * np.sin(slope), rel=1e-5)
+    assert forces.motor_force_N[-1] == 0.0
 
 
 def test_constant_acceleration_on_level_ground():
@@ -183,7 +189,7 @@ def test_constant_acceleration_on_level_ground():
     t = np.arange(n) * 5_000_000
     speed = 1.0 + a * t * 1e-9
     chunk = make_chunk(t, [a, 0.0, G], [0, 0, 0], speed)
-    est = ShadowObserver(Config()).process(chunk)
+    est = PaperObserver(Config()).process(chunk)
     tail = slice(-200, None)
     np.testing.assert_allclose(est.accel_mps2[tail], a, atol=1e-5)  # held-input ramp offset
     np.testing.assert_allclose(est.state[tail, 3], a, atol=1e-4)  # a_lpf → a
@@ -191,7 +197,8 @@ def test_constant_acceleration_on_level_ground():
     # the wheel speed is held at its end-of-interval value: v̂ leads a ramp by a·h/2
     np.testing.assert_allclose(est.speed_mps[tail], speed[tail] + a * 0.0025, atol=1e-4)
     expected_mass = 0.244 * 96 * a
-    np.testing.assert_allclose(est.mass_N[tail], expected_mass, rtol=1e-5)
+    forces = assist_for(est, chunk.wheel_speed_mps, Config())
+    np.testing.assert_allclose(forces.mass_N[tail], expected_mass, rtol=1e-5)
 
 
 def steady_turn_inputs(v: float, yaw_rate: float, ell: float):
@@ -210,7 +217,7 @@ def test_steady_turn_with_matching_lean_reaches_the_paper_models_equilibrium():
     lean, f, w = steady_turn_inputs(v, r, ell)
     n = 200 * 60
     chunk = make_chunk(np.arange(n) * 5_000_000, f, w, [v])
-    est = ShadowObserver(Config()).process(chunk)
+    est = PaperObserver(Config()).process(chunk)
     # Equilibrium of eq. (11) for these held inputs: solve A x + û + L(Cx + v̂ − y) = 0.
     fun = continuous_observer(design_gains(1.0, 1.0, ell), paper_accel(f[None])[0],
                               paper_gyro(w[None])[0], v)
@@ -236,7 +243,7 @@ def test_errors_decay_at_the_designed_rate():
     n = 100 * 20
     t = np.arange(1, n + 1) * 10_000_000
     chunk = make_chunk(t, f, w, [0.0])
-    obs = ShadowObserver(Config())
+    obs = PaperObserver(Config())
     x0 = truth + np.array([0.5, -0.8, 1.0, 0.3, -0.4])
     obs.set_state(x0, time_ns=0)
     est = obs.process(chunk)
@@ -256,7 +263,7 @@ def test_pitching_up_is_followed_through_the_gyro():
     pitch = rate * dt * np.arange(n)  # nose up at 0.15 rad/s: a negative turn about "left"
     accel = np.array([still_specific_force(0.0, p) for p in pitch])
     chunk = make_chunk(np.arange(n) * 5_000_000, accel, [0.0, -rate, 0.0], [0.0])
-    est = ShadowObserver(Config()).process(chunk)
+    est = PaperObserver(Config()).process(chunk)
     np.testing.assert_allclose(est.pitch_rad, pitch, atol=1e-3)
     np.testing.assert_allclose(est.roll_rad, 0.0, atol=1e-4)  # L̄_a couples g1 lag into g2
 
@@ -268,7 +275,7 @@ def test_assist_ratio_at_the_stability_bound_is_rejected():
 
 def test_observer_module_is_pure():
     code = (
-        "import sys, ebike_viz.observer, ebike_viz.assist, ebike_viz.frames;"
+        "import sys, ebike_viz.estimators.paper, ebike_viz.assist, ebike_viz.frames;"
         "bad = [m for m in ('serial', 'rerun', 'mcap', 'firmware_bridge.transport',"
         " 'firmware_bridge.recording') if m in sys.modules];"
         "print(bad); sys.exit(1 if bad else 0)"
