@@ -41,12 +41,12 @@ def stages(capture: Path, tmp: Path) -> list[tuple[str, float]]:
     from ebike_viz.sinks.csv_sink import CsvSink
     from ebike_viz.sinks.rerun_sink import RerunSink
     from ebike_viz.sources import ReplaySource
+    from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder
     from firmware_bridge.recording import open_source
-    from firmware_bridge.stream import TelemetryStream
 
     out = []
     t0 = time.perf_counter()
-    stream = TelemetryStream()
+    stream = EbikeV1Decoder()
     for block in open_source(capture).iter_blocks():
         stream.feed_chunks(block.data(), block.host_mono_ns())
     out.append(("read + decode to SI", time.perf_counter() - t0))

@@ -1,139 +1,176 @@
-"""The two jobs riders run: a live session and a replay.  The CLI calls these; so can tests."""
+"""The two jobs riders run: a live session and a replay.  The CLI calls these; so can tests.
+
+Each returns the run's :class:`~ebike_viz.pipeline.Summary`; printing it, the
+exit code and signal handling are the CLI's.  Outputs are named
+``(sink name, target)`` pairs, opened through the sink registry
+(:mod:`ebike_viz.sinks`), so a new output needs no change here.
+"""
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ebike_viz.config import Config
-from ebike_viz.pipeline import Progress, Sink, Summary, run_pipeline
+from ebike_viz.errors import UsageError
+from ebike_viz.estimators.base import DEFAULT_ESTIMATORS, make_estimators
+from ebike_viz.pipeline import Summary, run_pipeline
+from ebike_viz.progress import Progress
 from ebike_viz.ride import RideBlock
-from ebike_viz.sinks.csv_sink import CsvSink
-from ebike_viz.sinks.rerun_sink import RerunSink, ViewerTarget
+from ebike_viz.sinks import open_sinks, sink_class
+from ebike_viz.sinks.base import Sink, SinkOptions
 from ebike_viz.sources import LiveSource, ReplaySource, SimulatedPort, default_record_dir
-from firmware_bridge.errors import RecordingError
+from firmware_bridge.chunks import DEFAULT_BAUDRATE
+from firmware_bridge.decoders import DEFAULT_PROTOCOL, make_decoder
 
 Say = Callable[[str], None]
+#: Outputs whose target is not a file path.
+_NOT_FILES = {"viewer"}
 
 
-def _open_outputs(*, save: Path | None, csv: Path | None, viewer: ViewerTarget | None,
-                  live: bool, say: Say) -> list[Sink]:
-    sinks: list[Sink] = []
-    for path in (save, csv):
-        if path is not None and path.is_dir():
-            raise RecordingError(f"{path} is a folder: give a file name")
+def _quiet(text: str) -> None:
+    pass
+
+
+def check_outputs(outputs: Sequence[tuple[str, str]], *, inputs: Sequence[Path] = ()) -> None:
+    """Refuse an output that resolves to an input, or two outputs at one path (one line each)."""
+    seen: dict[str, str] = {}
+    ins = {_key(p): p for p in inputs}
+    for name, target in outputs:
+        sink_class(name)  # an unknown output name is refused before anything opens
+        if name in _NOT_FILES:
+            continue
+        key = _key(Path(target))
+        if key in ins:
+            raise UsageError(f"the {name} output {target} is the input {ins[key]}: writing it "
+                             "would destroy the recording; choose another file name")
+        if key in seen:
+            raise UsageError(f"the {name} and {seen[key]} outputs are both {target}: "
+                             "give each its own file")
+        seen[key] = name
+
+
+def _key(path: Path) -> str:
+    """A path's identity: resolved, and the same file under another name counts as one."""
     try:
-        if csv is not None:
-            sinks.append(CsvSink(csv))
-        if save is not None or viewer is not None:
-            sinks.append(RerunSink(save=save, viewer=viewer, live=live, say=say))
-    except OSError as exc:
-        raise RecordingError(f"cannot write {exc.filename}: {exc.strerror}") from None
-    return sinks
+        st = path.stat()
+        return f"inode:{st.st_dev}:{st.st_ino}"
+    except OSError:
+        return os.path.normcase(str(path.resolve()))
 
 
-def _outputs_written(sinks: list[Sink]) -> list[Path]:
-    out = []
-    for s in sinks:
-        path = getattr(s, "path", None) or getattr(s, "save_path", None)
-        if path is not None:
-            out.append(Path(path))
-    return out
+def _open(outputs: Sequence[tuple[str, str]], options: SinkOptions) -> list[Sink]:
+    return open_sinks(list(outputs), options)
 
 
 def run_replay(
     path: str | Path,
     *,
     config: Config,
+    outputs: Sequence[tuple[str, str]] = (),
+    estimators: Sequence[str] = DEFAULT_ESTIMATORS,
+    protocol: str | None = None,
     speed: float | None = 1.0,
-    viewer: ViewerTarget | None = None,
-    save: Path | None = None,
-    csv: Path | None = None,
-    say: Say = print,
-) -> int:
-    """Replay a recording or raw capture; returns the exit code (0)."""
-    source = ReplaySource(path)
-    sinks = _open_outputs(save=save, csv=csv, viewer=viewer, live=False, say=say)
+    progress: Progress | None = None,
+    stop: threading.Event | None = None,
+    say: Say = _quiet,
+) -> Summary:
+    """Replay a recording or raw capture into ``outputs``; returns the summary."""
+    path = Path(path)
+    check_outputs(outputs, inputs=[path])
+    make_estimators(list(estimators), config)  # unknown names fail before any output opens
+    source = ReplaySource(path, protocol=protocol)
+    decoder = make_decoder(source.protocol, mount=config.imu_mount)
+    sinks = _open(outputs, SinkOptions(live=False, say=say, estimators=tuple(estimators),
+                                       protocol=source.protocol))
     if not sinks:
         say("no output chosen (--no-viewer without --save or --csv): only the summary is printed")
-    progress = Progress("replay") if speed is None else None
-    stop = threading.Event()
-    from ebike_viz.cli import install_stop_handler
-
-    install_stop_handler(stop)
-    summary = run_pipeline(source, config=config, sinks=sinks, speed=speed, progress=progress,
-                           stop=stop)
-    summary.outputs = _outputs_written(sinks)
-    print(summary.text())
-    return 0
+    return run_pipeline(source, config=config, sinks=sinks, estimators=estimators, speed=speed,
+                        progress=progress, stop=stop, decoder=decoder)
 
 
 def run_live(
     *,
     port: str | None,
     simulate: str | None = None,
-    baud: int = 921600,
+    baud: int = DEFAULT_BAUDRATE,
     config: Config,
-    viewer: ViewerTarget | None = None,
-    save: Path | None = None,
+    outputs: Sequence[tuple[str, str]] = (),
+    estimators: Sequence[str] = DEFAULT_ESTIMATORS,
+    protocol: str = DEFAULT_PROTOCOL,
     record: bool = True,
     record_dir: Path | None = None,
     duration_s: float | None = None,
     rate_hz: float = 200,
     seed: int = 0,
-    say: Say = print,
+    say: Say = _quiet,
     stop: threading.Event | None = None,
-) -> int:
-    """A live session on ``port`` (or the in-process simulator); returns the exit code."""
+) -> Summary:
+    """A live session on ``port`` (or the in-process simulator); returns the summary."""
     stop = stop or threading.Event()
+    check_outputs(outputs)
+    make_estimators(list(estimators), config)
+    make_decoder(protocol)  # an unknown protocol fails before the port opens
     sim = None
-    if simulate is not None:
-        sim = SimulatedPort(simulate, config=config, rate_hz=rate_hz, seed=seed,
-                            duration_s=duration_s)
-        port = sim.path
-        say(f"simulator streaming scenario {simulate!r} on {port}")
-    assert port is not None
-    folder = (record_dir or default_record_dir()) if record else None
-    source = LiveSource(port, baud=baud, record_dir=folder, config=config,
-                        extra_metadata={"simulated_scenario": simulate} if simulate else None)
+    source = None
+    sinks: list[Sink] = []
     try:
-        sinks = _open_outputs(save=save, csv=None, viewer=viewer, live=True, say=say)
-    except RecordingError:
-        source.close()
+        if simulate is not None:
+            sim = SimulatedPort(simulate, config=config, rate_hz=rate_hz, seed=seed,
+                                duration_s=duration_s)
+            port = sim.path
+            say(f"simulator streaming scenario {simulate!r} on {port}")
+        if port is None:
+            raise UsageError("give --port PORT (or --simulate SCENARIO)")
+        folder = (record_dir or default_record_dir()) if record else None
+        source = LiveSource(port, baud=baud, record_dir=folder, config=config, protocol=protocol,
+                            extra_metadata={"simulated_scenario": simulate} if simulate else None)
+        sinks = _open(outputs, SinkOptions(live=True, say=say, estimators=tuple(estimators),
+                                           protocol=protocol))
+        rec_text = (f", recording to {source.recording_path}" if source.recording_path
+                    else " (not recording)")
+        say(f"live: {source.description}{rec_text}; Ctrl-C to stop")
+        status = _StatusLine(say) if sys.stderr.isatty() else None
+
+        def on_block(block: RideBlock) -> None:
+            if sim is not None and sim.done():
+                stop.set()  # the simulated ride is over
+            for event in block.events:
+                if event.kind == "link_down" and not stop.is_set():
+                    kept = ", the recording stays open" if source.recording_path else ""
+                    say(f"{event.text}; retrying{kept}")
+                elif event.kind in ("link_up", "link_trouble", "link_recovered"):
+                    say(event.text)
+            problem = source.recording_error
+            if problem and not state["said_recording"]:
+                state["said_recording"] = True
+                say(f"recording: {problem}; decoding and the views go on")
+            if status is not None:
+                status.update(block)
+
+        state = {"said_recording": False}
+        summary = run_pipeline(source, config=config, sinks=sinks, estimators=estimators,
+                               duration_s=duration_s, stop=stop, on_block=on_block)
+    except BaseException:
+        for sink in sinks:
+            sink.abort()
+        if source is not None:
+            source.close(discard_if_empty=True)
         raise
-    rec_text = f", recording to {source.recording_path}" if source.recording_path else \
-        " (not recording)"
-    say(f"live: {source.description}{rec_text}; Ctrl-C to stop")
-    from ebike_viz.cli import install_stop_handler
-
-    install_stop_handler(stop)
-    status = _StatusLine(say) if sys.stderr.isatty() else None
-
-    def on_block(block: RideBlock) -> None:
-        if sim is not None and sim.done():
-            stop.set()  # the simulated ride is over
-        for event in block.events:
-            if event.kind == "link_down" and not stop.is_set():
-                kept = ", the recording stays open" if source.recording_path else ""
-                say(f"{event.text}; retrying{kept}")
-            elif event.kind == "link_up":
-                say(event.text)
-        if status is not None:
-            status.update(block)
-
-    try:
-        summary: Summary = run_pipeline(source, config=config, sinks=sinks, duration_s=duration_s,
-                                        stop=stop, on_block=on_block)
     finally:
-        source.close()
         if sim is not None:
             sim.stop()
-    summary.outputs = _outputs_written(sinks)
-    print(summary.text())
-    return 0
+    source.close(discard_if_empty=True)
+    if source.recording_error:
+        summary.failed_outputs.append(f"recording {source.recording_path}")
+    if source.discarded:
+        summary.recording = None
+        summary.notes.append("nothing was received, so no recording was kept")
+    return summary
 
 
 class _StatusLine:
@@ -151,5 +188,5 @@ class _StatusLine:
         if now >= self._next:
             self._next = now + self.every_s
             c = block.counters
-            self.say(f"{self._samples} samples, {c.get('lost_frames', 0)} lost, "
+            self.say(f"{self._samples} samples, {c.get('lost_frames', 0)} lost on the link, "
                      f"{c.get('bad_frames', 0)} bad frames")

@@ -12,13 +12,15 @@ APP_ID = "ebike_viz"
 FIRMWARE_TIME = "firmware_time"  # firmware clock, unwrapped, 0 at the first SENSOR sample
 HOST_TIME = "host_time"  # live only: host wall clock when the bytes arrived
 
-ATTITUDE_SHADOW = "/attitude/shadow"  # [roll, pitch] deg, Python shadow observer
-ATTITUDE_FIRMWARE = "/attitude/firmware"  # [roll, pitch] deg, the firmware's ESTIMATE frames
-YAW_RATE = "/yaw_rate/shadow"  # [yaw rate] deg/s, eq. (16)
-MOTION_SHADOW = "/motion/shadow"  # [a eq. 17 m/s², observer speed m/s, wheel speed m/s]
-MOTION_FIRMWARE = "/motion/firmware"  # [a m/s², v m/s] from ESTIMATE frames
-#: [shadow command, mass, gravity, friction compensation, firmware command, shadow − firmware] N
-ASSIST = "/assist/force"
+ATTITUDE = "/attitude"  # /attitude/<estimator>: [roll, pitch] deg
+ATTITUDE_FIRMWARE = "/attitude/firmware"  # [roll, pitch] deg, the device's own estimates
+YAW_RATE = "/yaw_rate"  # /yaw_rate/<estimator>: [yaw rate] deg/s
+MOTION = "/motion"  # /motion/<estimator>: [longitudinal acceleration m/s², speed m/s]
+MOTION_WHEEL = "/motion/wheel"  # [wheel speed m/s]
+MOTION_FIRMWARE = "/motion/firmware"  # [a m/s², v m/s] from the device's estimates
+ASSIST = "/assist"  # /assist/<estimator>: [command, mass, gravity, friction comp., − firmware] N
+ASSIST_FIRMWARE = "/assist/firmware"  # [the force the firmware commanded] N
+DEVICE = "/device"  # /device/<series>: extra device values (motor current, temperatures, ...)
 IMU_ACCEL = "/imu/accel"  # [forward, left, up] m/s², specific force, bike frame
 IMU_GYRO = "/imu/gyro"  # [forward, left, up] deg/s, bike frame
 LINK_RATE = "/link/rate"  # [samples/s]
@@ -35,7 +37,28 @@ MAP_PATH = "/map/path"  # /map/path/<n>: top-down path coloured by assist force
 MAP_BIKE = "/map/bike"  # current position
 
 
-def default_blueprint() -> rrb.Blueprint:
+def attitude(estimator: str) -> str:
+    return f"{ATTITUDE}/{estimator}"
+
+
+def yaw_rate(estimator: str) -> str:
+    return f"{YAW_RATE}/{estimator}"
+
+
+def motion(estimator: str) -> str:
+    return f"{MOTION}/{estimator}"
+
+
+def assist(estimator: str) -> str:
+    return f"{ASSIST}/{estimator}"
+
+
+def device(series: str) -> str:
+    return f"{DEVICE}/{series}"
+
+
+def default_blueprint(*, device_values: bool = False) -> rrb.Blueprint:
+    """The layout; ``device_values`` adds a view of the device's extra series (VESC)."""
     legend = rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=True)
     plots = rrb.Grid(
         rrb.TimeSeriesView(name="Attitude (deg)", origin="/attitude", plot_legend=legend),
@@ -48,6 +71,8 @@ def default_blueprint() -> rrb.Blueprint:
         rrb.TimeSeriesView(name="Raw gyro (deg/s, bike frame)", origin=IMU_GYRO,
                            plot_legend=legend),
         rrb.TimeSeriesView(name="Link health", origin="/link", plot_legend=legend),
+        *([rrb.TimeSeriesView(name="Device values", origin=DEVICE, plot_legend=legend)]
+          if device_values else []),
         rrb.TextLogView(name="Firmware log and link events", origin="/log"),
         grid_columns=2,
         name="Signals",

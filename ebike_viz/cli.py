@@ -1,13 +1,18 @@
 """``ebike-viz``: the command line.  Thin: each command parses and calls one function.
 
-Expected problems (bad file, port, config, arguments) end with one line on
-stderr and exit code 2; Ctrl-C ends a live session cleanly with its summary.
+The CLI owns what is about the terminal: signal handling (the first Ctrl-C
+asks the session to end cleanly, a second one interrupts), the progress bar,
+printing the summary, and exit codes.  Expected problems (bad file, port,
+config, arguments: :mod:`ebike_viz.errors`, ``firmware_bridge.errors``) end
+with one line on stderr and exit code 2; a run whose output or recording
+could not be finished exits with 1 after its summary.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import threading
@@ -15,16 +20,19 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ebike_viz.config import OVERRIDE_FLAGS, Config, ConfigError, load_config
+from ebike_viz.config import OVERRIDE_FLAGS, Config, load_config
+from ebike_viz.errors import EbikeVizError, UsageError
+from firmware_bridge.chunks import DEFAULT_BAUDRATE
 from firmware_bridge.errors import BridgeError
 
 log = logging.getLogger("ebike_viz")
 
+EXIT_OK = 0
+EXIT_INCOMPLETE = 1  # the run ended, but an output or the recording could not be finished
 EXIT_BAD_INPUT = 2
-
-
-class UsageError(ValueError):
-    """A combination of options that does not make sense; the message says what to do."""
+DEFAULT_VIEWER_PORT = 9876  # = ebike_viz.sinks.base.DEFAULT_VIEWER_PORT (not imported: rerun)
+#: --speed bounds: slower than this is a still picture, faster is --fast.
+MIN_SPEED, MAX_SPEED = 1e-3, 1e4
 
 
 def _config_options() -> argparse.ArgumentParser:
@@ -49,10 +57,18 @@ def _viewer_options(p: argparse.ArgumentParser, *, live: bool) -> None:
     g.add_argument("--connect", metavar="URL",
                    help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy "
                         "(default: spawn a local viewer)")
-    g.add_argument("--viewer-port", type=int, default=9876, metavar="PORT",
-                   help="port of the spawned viewer (default 9876)")
+    g.add_argument("--viewer-port", type=_port_number, default=DEFAULT_VIEWER_PORT, metavar="PORT",
+                   help=f"port of the spawned viewer (default {DEFAULT_VIEWER_PORT})")
     g.add_argument("--save", metavar="FILE.rrd", type=Path,
                    help="also write everything to this Rerun file (open it with `rerun FILE.rrd`)")
+    o = p.add_argument_group("outputs and estimators")
+    o.add_argument("--output", action="append", default=[], metavar="NAME=TARGET",
+                   help="open the output NAME (csv, rrd, viewer, or one a plugin registers) at "
+                        "TARGET; repeatable")
+    o.add_argument("--estimators", default="paper", metavar="LIST",
+                   help="estimators to run side by side, comma-separated (default: paper)")
+    o.add_argument("--protocol", metavar="NAME",
+                   help="device protocol (default: ebike-v1, or what a recording says)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,16 +93,17 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--simulate", metavar="SCENARIO",
                      help="stream the simulator's SCENARIO (paper, commute, standstill or a TOML "
                           "file) through a pseudo-terminal of this process, as a bike would")
-    live.add_argument("--baud", type=int, default=921600, help="baud rate (default 921600)")
+    live.add_argument("--baud", type=_positive_int, default=DEFAULT_BAUDRATE,
+                      help=f"baud rate (default {DEFAULT_BAUDRATE})")
     rec = live.add_mutually_exclusive_group()
     rec.add_argument("--record", metavar="DIR", type=Path,
                      help="folder for the session recording (default: the per-user folder, "
                           "see README)")
     rec.add_argument("--no-record", action="store_true", help="do not record this session")
-    live.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    live.add_argument("--rate", type=float, default=200, metavar="HZ",
+    live.add_argument("--duration", type=_seconds, metavar="S", help="stop after S seconds")
+    live.add_argument("--rate", type=_finite, default=200, metavar="HZ",
                       help="--simulate: sample rate (default 200)")
-    live.add_argument("--seed", type=int, default=0, help="--simulate: random seed")
+    live.add_argument("--seed", type=_seed, default=0, help="--simulate: random seed")
     _viewer_options(live, live=True)
 
     replay = sub.add_parser(
@@ -96,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     replay.add_argument("path", type=Path, help="recording (.mcap) or raw capture (.bin)")
     pace = replay.add_mutually_exclusive_group()
-    pace.add_argument("--speed", type=float, default=1.0, metavar="X",
+    pace.add_argument("--speed", type=_speed, default=1.0, metavar="X",
                       help="replay at X times real time (default 1)")
     pace.add_argument("--fast", action="store_true",
                       help="as fast as possible, with a progress bar on stderr")
@@ -112,14 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument("--scenario", default="paper",
                           help="paper, commute, standstill, or a TOML profile file (default paper)")
-    simulate.add_argument("--duration", type=float, metavar="S", help="ride length in seconds")
-    simulate.add_argument("--rate", type=float, default=200, metavar="HZ",
+    simulate.add_argument("--duration", type=_seconds, metavar="S", help="ride length in seconds")
+    simulate.add_argument("--rate", type=_finite, default=200, metavar="HZ",
                           help="sample rate, 50 to 1000 (default 200)")
-    simulate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    simulate.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     out = simulate.add_mutually_exclusive_group(required=True)
     out.add_argument("--out", type=Path, metavar="FILE", help="write FILE.bin or FILE.mcap")
     out.add_argument("--pty", action="store_true", help="stream into a new pseudo-terminal")
-    out.add_argument("--tcp", type=int, metavar="PORT", help="serve on TCP PORT (0: any free)")
+    out.add_argument("--tcp", type=_tcp_port, metavar="PORT", help="serve on TCP PORT (0: any free)")
     simulate.add_argument("--host", default="127.0.0.1",
                           help="--tcp: address to listen on (default 127.0.0.1)")
     simulate.add_argument("--faults", nargs="*", default=[], metavar="FAULT",
@@ -129,6 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
                           help="what the simulated firmware assists from (default observer)")
     simulate.add_argument("--truth", type=Path, metavar="FILE.csv",
                           help="truth CSV path (default: beside --out)")
+    simulate.add_argument("--force", action="store_true",
+                          help="replace --out and --truth files that already exist")
 
     sub.add_parser("ports", parents=[common], help="list serial ports and likely bikes",
                    description="List serial ports with VID:PID, serial number and description; "
@@ -147,10 +166,82 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("path", type=Path, help="recording (.mcap) or raw capture (.bin)")
     evaluate.add_argument("--truth", type=Path, required=True, metavar="TRUTH.csv")
-    evaluate.add_argument("--skip", type=float, default=5.0, metavar="S",
+    evaluate.add_argument("--skip", type=_nonnegative, default=5.0, metavar="S",
                           help="seconds of convergence not scored after each start (default 5)")
     evaluate.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    evaluate.add_argument("--estimators", default="paper", metavar="LIST",
+                          help="estimators to score, comma-separated (default: paper)")
+    evaluate.add_argument("--protocol", metavar="NAME",
+                          help="device protocol (default: ebike-v1, or what a recording says)")
     return parser
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number")
+    return value
+
+
+def _seconds(text: str) -> float:
+    value = _finite(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number of seconds")
+    return value
+
+
+def _nonnegative(text: str) -> float:
+    value = _finite(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must not be negative")
+    return value
+
+
+def _speed(text: str) -> float:
+    value = _finite(text)
+    if not MIN_SPEED <= value <= MAX_SPEED:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: the replay speed must be between {MIN_SPEED:g} and {MAX_SPEED:g} "
+            "times real time (or use --fast)")
+    return value
+
+
+def _integer(text: str) -> int:
+    try:
+        return int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+
+
+def _seed(text: str) -> int:
+    value = _integer(text)
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"{text!r}: the seed must be between 0 and 2^63 − 1")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = _integer(text)
+    if not 0 < value <= 100_000_000:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return value
+
+
+def _port_number(text: str) -> int:
+    value = _integer(text)
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: a port must be from 1 to 65535")
+    return value
+
+
+def _tcp_port(text: str) -> int:
+    value = _integer(text)
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: a port must be from 0 (any free) to 65535")
+    return value
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
@@ -162,63 +253,94 @@ def config_from_args(args: argparse.Namespace) -> Config:
     return load_config(args.config, overrides)
 
 
-def _viewer_target(args: argparse.Namespace):
-    from ebike_viz.sinks.rerun_sink import ViewerTarget
+def _outputs(args: argparse.Namespace) -> list[tuple[str, str]]:
+    """``--output NAME=TARGET`` plus the shorthands, in a fixed order."""
+    out: list[tuple[str, str]] = []
+    csv = getattr(args, "csv", None)
+    if csv is not None:
+        out.append(("csv", str(csv)))
+    if args.save is not None:
+        out.append(("rrd", str(args.save)))
+    for spec in args.output:
+        name, sep, target = spec.partition("=")
+        if not sep or not name or not target:
+            raise UsageError(f"--output {spec!r}: write it as NAME=TARGET, e.g. csv=ride.csv")
+        out.append((name.strip(), target))
+    if not args.no_viewer:
+        if args.connect:
+            from ebike_viz.sinks.rerun_sink import check_viewer_url
 
-    if args.no_viewer:
-        return None
-    if args.connect:
-        return ViewerTarget(url=args.connect)
-    return ViewerTarget(spawn=True, port=args.viewer_port)
+            out.append(("viewer", check_viewer_url(args.connect)))
+        else:
+            out.append(("viewer", f"spawn:{args.viewer_port}"))
+    return out
+
+
+def _estimators(args: argparse.Namespace) -> list[str]:
+    names = [n.strip() for n in str(args.estimators).split(",") if n.strip()]
+    if not names:
+        raise UsageError("--estimators needs at least one name, e.g. --estimators paper")
+    return names
 
 
 def _say(text: str) -> None:
-    print(f"ebike-viz: {text}", file=sys.stderr, flush=True)
+    from firmware_bridge.text import printable
+
+    print(f"ebike-viz: {printable(text)}", file=sys.stderr, flush=True)
 
 
-def cmd_live(args: argparse.Namespace, config: Config) -> int:
+def _finish(summary: Any) -> int:
+    print(summary.text())
+    if not summary.ok:
+        _say(f"error: could not finish {', '.join(summary.failed_outputs)} (see the notes above)")
+        return EXIT_INCOMPLETE
+    return EXIT_OK
+
+
+def cmd_live(args: argparse.Namespace, config: Config, stop: threading.Event) -> int:
     from ebike_viz.app import run_live
 
-    if args.duration is not None and args.duration <= 0:
-        raise UsageError("--duration must be a positive number of seconds")
     record_dir = None if args.no_record else args.record
-    return run_live(
+    summary = run_live(
         port=args.port, simulate=args.simulate, baud=args.baud, config=config,
-        viewer=_viewer_target(args), save=args.save, record=not args.no_record,
+        outputs=_outputs(args), estimators=_estimators(args),
+        protocol=args.protocol or "ebike-v1", record=not args.no_record,
         record_dir=record_dir, duration_s=args.duration, rate_hz=args.rate, seed=args.seed,
-        say=_say,
+        say=_say, stop=stop,
     )
+    return _finish(summary)
 
 
-def cmd_replay(args: argparse.Namespace, config: Config) -> int:
+def cmd_replay(args: argparse.Namespace, config: Config, stop: threading.Event) -> int:
     from ebike_viz.app import run_replay
+    from ebike_viz.progress import Progress
 
-    if not args.fast and not args.speed > 0:
-        raise UsageError("--speed must be a positive factor, e.g. --speed 4")
-    return run_replay(
+    summary = run_replay(
         args.path, config=config, speed=None if args.fast else args.speed,
-        viewer=_viewer_target(args), save=args.save, csv=args.csv, say=_say,
+        outputs=_outputs(args), estimators=_estimators(args), protocol=args.protocol,
+        progress=Progress("replay") if args.fast else None, stop=stop, say=_say,
     )
+    return _finish(summary)
 
 
-def cmd_simulate(args: argparse.Namespace, config: Config) -> int:
+def cmd_simulate(args: argparse.Namespace, config: Config, stop: threading.Event) -> int:
     from ebike_viz.sim.command import run_simulate
 
     return run_simulate(
         args.scenario, duration_s=args.duration, rate_hz=args.rate, seed=args.seed,
         out=args.out, pty=args.pty, tcp_port=args.tcp, tcp_host=args.host, faults=args.faults,
-        config=config, assist_mode=args.assist, truth=args.truth,
+        config=config, assist_mode=args.assist, truth=args.truth, force=args.force,
     )
 
 
-def cmd_ports(args: argparse.Namespace, config: Config) -> int:
+def cmd_ports(args: argparse.Namespace, config: Config, stop: threading.Event) -> int:
     from firmware_bridge.ports import ports_report
 
     print(ports_report())
     return 0
 
 
-def cmd_inspect(args: argparse.Namespace, config: Config) -> int:
+def cmd_inspect(args: argparse.Namespace, config: Config, stop: threading.Event) -> int:
     from firmware_bridge.summary import inspect_path
 
     result = inspect_path(args.path)
@@ -233,11 +355,11 @@ def cmd_inspect(args: argparse.Namespace, config: Config) -> int:
     return 0
 
 
-def cmd_evaluate(args: argparse.Namespace, config: Config) -> int:
+def cmd_evaluate(args: argparse.Namespace, config: Config, stop: threading.Event) -> int:
     from ebike_viz.evaluate import run_evaluate
 
     return run_evaluate(args.path, args.truth, config=config, skip_s=args.skip,
-                        as_json=args.json)
+                        as_json=args.json, estimators=_estimators(args), protocol=args.protocol)
 
 
 COMMANDS = {
@@ -246,38 +368,41 @@ COMMANDS = {
 }
 
 
-def _expected_errors() -> tuple[type[BaseException], ...]:
-    """Errors that mean bad input, not a bug.  A command's own errors can only have been
-    raised if its module was imported, so nothing is imported here just to catch them."""
-    errors: list[type[BaseException]] = [BridgeError, ConfigError, UsageError]
-    for module, name in (("ebike_viz.sim.errors", "SimulationError"),
-                         ("ebike_viz.evaluate", "EvaluationError")):
-        if module in sys.modules:
-            errors.append(getattr(sys.modules[module], name))
-    return tuple(errors)
+#: Commands that end cleanly on the first Ctrl-C (they take the stop event).
+_STOPPABLE = {"live", "replay"}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="ebike-viz: %(levelname)s %(name)s: %(message)s")
+    stop = threading.Event()
+    previous = None
     try:
+        args = build_parser().parse_args(argv)
+        if args.command in _STOPPABLE:  # before anything opens: Ctrl-C in start-up ends cleanly
+            previous = install_stop_handler(stop)
+        logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                            format="ebike-viz: %(levelname)s %(name)s: %(message)s")
         config = config_from_args(args)
-        return COMMANDS[args.command](args, config)
-    except _expected_errors() as exc:
+        return COMMANDS[args.command](args, config, stop)
+    except (EbikeVizError, BridgeError) as exc:
         _say(f"error: {exc}")
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         _say("interrupted")
         return 130
     except BrokenPipeError:  # `ebike-viz inspect x | head`
-        return 0
+        return EXIT_OK
+    finally:
+        if previous is not None:
+            restore_handlers(previous)
 
 
-def install_stop_handler(stop: threading.Event) -> None:
-    """First Ctrl-C asks the session to end cleanly; a second one interrupts."""
+def install_stop_handler(stop: threading.Event) -> dict[int, Any] | None:
+    """First Ctrl-C asks the session to end cleanly; a second one interrupts.
+
+    Returns the handlers it replaced (for :func:`restore_handlers`), None off the main thread.
+    """
     if threading.current_thread() is not threading.main_thread():
-        return
+        return None
 
     def handler(signum: int, frame: object) -> None:
         if stop.is_set():
@@ -285,9 +410,15 @@ def install_stop_handler(stop: threading.Event) -> None:
         _say("stopping (Ctrl-C again to abort) ...")
         stop.set()
 
-    signal.signal(signal.SIGINT, handler)
+    previous = {signal.SIGINT: signal.signal(signal.SIGINT, handler)}
     if hasattr(signal, "SIGTERM"):
-        signal.signal(signal.SIGTERM, handler)
+        previous[signal.SIGTERM] = signal.signal(signal.SIGTERM, handler)
+    return previous
+
+
+def restore_handlers(previous: dict[int, Any]) -> None:
+    for signum, handler in previous.items():
+        signal.signal(signum, handler)
 
 
 if __name__ == "__main__":  # pragma: no cover

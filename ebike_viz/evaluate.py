@@ -1,13 +1,13 @@
-"""``ebike-viz evaluate``: the observer on a recording against the simulator's truth.
+"""``ebike-viz evaluate``: the estimators on a recording against the simulator's truth.
 
-Replays a recording (``.mcap``) or raw capture (``.bin``) through the bridge,
-runs :class:`ebike_viz.observer.ShadowObserver` on its samples and compares,
+Replays a recording (``.mcap``) or raw capture (``.bin``) through the same
+pipeline as ``replay``, runs every chosen estimator on its samples and compares,
 per estimated quantity, with the truth CSV written beside a simulated ride
 (:mod:`ebike_viz.sim.truth`).  Samples are aligned on the firmware clock
 (``fw_time_us``, exact even after lost frames, a clock wrap or a reboot) or,
 in a truth file without it, on ``t_s`` (time since the first sample).  The
-first ``skip_s`` seconds after every observer (re)start are left out: that is
-convergence, not tracking.  When the recording has ESTIMATE frames, the
+first ``skip_s`` seconds after every (re)start of an estimator are left out:
+that is convergence, not tracking.  When the recording has ESTIMATE frames, the
 firmware's own roll, pitch and acceleration are scored too.
 """
 
@@ -15,18 +15,21 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
 import numpy as np
 
+from ebike_viz.assist import AssistForces
 from ebike_viz.config import Config
-from ebike_viz.observer import Estimates
+from ebike_viz.errors import EvaluationError, SimulationError
+from ebike_viz.estimators.base import DEFAULT_ESTIMATORS, Estimates
 from ebike_viz.pipeline import run_pipeline
 from ebike_viz.ride import RideBlock
-from ebike_viz.sim.errors import SimulationError
 from ebike_viz.sim.truth import Truth, read_truth_csv
+from ebike_viz.sinks.base import Sink, SinkOptions
 from ebike_viz.sources import ReplaySource
 from firmware_bridge.errors import RecordingError
 from firmware_bridge.samples import EstimateSamples, SensorSamples
@@ -43,10 +46,6 @@ QUANTITIES = {
     "speed": ("m/s", "speed_mps", 1.0),
     "motor_force": ("N", "motor_force_N", 1.0),
 }
-
-
-class EvaluationError(ValueError):
-    """A recording or truth file that cannot be evaluated; one line saying why."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,9 +68,14 @@ class Evaluation:
     matched: int  # of those, found in the truth file
     scored: int  # matched and past the convergence skip
     aligned_on: str  # "fw_time_us" or "t_s"
-    observer: dict[str, ErrorStats]
+    estimators: dict[str, dict[str, ErrorStats]]  # estimator → quantity → error
     firmware: dict[str, ErrorStats] = field(default_factory=dict)
     bridge: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def observer(self) -> dict[str, ErrorStats]:
+        """The first estimator's errors (the paper's shadow by default)."""
+        return next(iter(self.estimators.values()))
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -83,6 +87,8 @@ class Evaluation:
             "scored": self.scored,
             "aligned_on": self.aligned_on,
             "observer": {k: v.as_dict() for k, v in self.observer.items()},
+            "estimators": {name: {k: v.as_dict() for k, v in stats.items()}
+                           for name, stats in self.estimators.items()},
             "firmware": {k: v.as_dict() for k, v in self.firmware.items()},
             "bridge": self.bridge,
         }
@@ -91,29 +97,38 @@ class Evaluation:
         lines = [
             f"{self.recording} vs {self.truth}: {self.matched} of {self.samples} samples matched "
             f"(on {self.aligned_on}), {self.scored} scored after skipping {self.skip_s:g} s "
-            "after each observer start",
-            f"{'quantity':<22}{'unit':<7}{'RMS error':>11}{'max error':>11}{'mean':>10}",
+            "after each estimator start",
+            f"{'quantity':<28}{'unit':<7}{'RMS error':>11}{'max error':>11}{'mean':>10}",
         ]
-        rows = [(k, v) for k, v in self.observer.items()]
+        rows = [(f"{k} ({name})", v) for name, stats in self.estimators.items()
+                for k, v in stats.items()]
         rows += [(f"{k} (firmware)", v) for k, v in self.firmware.items()]
         for name, s in rows:
-            lines.append(f"{name:<22}{s.unit:<7}{s.rms:>11.3f}{s.max:>11.3f}{s.mean:>10.3f}")
+            lines.append(f"{name:<28}{s.unit:<7}{s.rms:>11.3f}{s.max:>11.3f}{s.mean:>10.3f}")
         return "\n".join(lines)
 
 
 @dataclass(frozen=True, slots=True)
 class Replay:
     samples: SensorSamples
-    shadow: Estimates
-    estimates: EstimateSamples
+    estimates: dict[str, Estimates]  # estimator → per sample
+    assist: dict[str, AssistForces]
+    firmware: EstimateSamples | None
     counters: dict[str, int]
 
 
-class _Collect:
+class _Collect(Sink):
     """A pipeline sink that keeps every block (evaluate needs the whole ride at once)."""
+
+    name = "collect"
+    label = "evaluation"
 
     def __init__(self) -> None:
         self.blocks: list[RideBlock] = []
+
+    @classmethod
+    def open(cls, target: str, options: SinkOptions) -> _Collect:
+        return cls()
 
     def write(self, block: RideBlock) -> None:
         self.blocks.append(block)
@@ -122,26 +137,30 @@ class _Collect:
         pass
 
 
-def replay(path: str | Path, *, config: Config) -> Replay:
-    """The ride through the same pipeline as ``ebike-viz replay`` (decoder and observer)."""
+def replay(path: str | Path, *, config: Config,
+           estimators: Sequence[str] = DEFAULT_ESTIMATORS, protocol: str | None = None) -> Replay:
+    """The ride through the same pipeline as ``ebike-viz replay`` (decoder and estimators)."""
     collect = _Collect()
     try:
-        summary = run_pipeline(ReplaySource(path), config=config, sinks=[collect])
+        summary = run_pipeline(ReplaySource(path, protocol=protocol), config=config,
+                               sinks=[collect], estimators=estimators)
     except RecordingError as exc:
         raise EvaluationError(str(exc)) from None
     blocks = [b for b in collect.blocks if len(b)]
     samples = SensorSamples.concat([b.samples for b in blocks])
-    shadow = Estimates.concat([b.shadow for b in blocks]) if blocks else None
+    est = {name: Estimates.concat([b.estimates[name] for b in blocks]) for name in estimators}
+    forces = {name: AssistForces.concat([b.assist[name] for b in blocks]) for name in estimators}
     firmware = [b.firmware for b in collect.blocks if len(b.firmware)]
-    estimates = EstimateSamples.concat(firmware) if firmware else None
-    return Replay(samples, shadow, estimates, summary.counters)
+    return Replay(samples, est, forces, EstimateSamples.concat(firmware) if firmware else None,
+                  summary.counters)
 
 
 def evaluate_recording(
     recording: str | Path, truth: str | Path, *, config: Config | None = None,
-    skip_s: float = DEFAULT_SKIP_S,
+    skip_s: float = DEFAULT_SKIP_S, estimators: Sequence[str] = DEFAULT_ESTIMATORS,
+    protocol: str | None = None,
 ) -> Evaluation:
-    """Score the observer (and the firmware's ESTIMATE frames) on ``recording`` against ``truth``."""
+    """Score the estimators (and the device's estimates) on ``recording`` against ``truth``."""
     config = config or Config()
     if not skip_s >= 0:
         raise EvaluationError(f"skip must be a non-negative number of seconds, not {skip_s!r}")
@@ -149,11 +168,10 @@ def evaluate_recording(
         table = read_truth_csv(truth)
     except SimulationError as exc:
         raise EvaluationError(str(exc)) from None
-    rec = replay(recording, config=config)
+    rec = replay(recording, config=config, estimators=estimators, protocol=protocol)
     samples = rec.samples
     if len(samples) == 0:
         raise EvaluationError(f"{recording} holds no SENSOR samples to evaluate")
-    est = rec.shadow
     rec_us = samples.time_ns // 1000
     row, aligned_on = align(rec_us, table)
     matched = row >= 0
@@ -161,35 +179,42 @@ def evaluate_recording(
         raise EvaluationError(
             f"no sample of {recording} falls on a time of {truth}: were they made by the same simulation?"
         )
-    # leave out the convergence after every observer (re)start
-    starts = np.flatnonzero(est.restart)
-    since = rec_us - rec_us[starts[np.searchsorted(starts, np.arange(rec_us.size), side="right") - 1]]
-    scored = matched & (since >= skip_s * 1e6)
-    if not np.any(scored):
-        raise EvaluationError(
-            f"nothing left to score after skipping {skip_s:g} s after each observer start: "
-            "the recording is too short, lower --skip"
-        )
-    values = {
-        "roll": est.roll_rad, "pitch": est.pitch_rad, "yaw_rate": est.yaw_rate_radps,
-        "accel": est.accel_mps2, "speed": est.speed_mps, "motor_force": est.motor_force_N,
-    }
-    observer = {q: _stats(values[q], table, row, scored, q) for q in QUANTITIES}
+    scores: dict[str, dict[str, ErrorStats]] = {}
+    first_scored = None
+    for name, est in rec.estimates.items():
+        # leave out the convergence after every (re)start of this estimator
+        starts = np.flatnonzero(est.restart)
+        since = rec_us - rec_us[starts[np.searchsorted(starts, np.arange(rec_us.size),
+                                                       side="right") - 1]]
+        scored = matched & (since >= skip_s * 1e6)
+        if not np.any(scored):
+            raise EvaluationError(
+                f"nothing left to score after skipping {skip_s:g} s after each estimator start: "
+                "the recording is too short, lower --skip"
+            )
+        first_scored = scored if first_scored is None else first_scored
+        values = {
+            "roll": est.roll_rad, "pitch": est.pitch_rad, "yaw_rate": est.yaw_rate_radps,
+            "accel": est.accel_mps2, "speed": est.speed_mps,
+            "motor_force": rec.assist[name].motor_force_N,
+        }
+        scores[name] = {q: _stats(values[q], table, row, scored, q) for q in QUANTITIES}
+    assert first_scored is not None
     firmware = {}
-    if rec.estimates is not None and len(rec.estimates):
-        fw = rec.estimates
+    if rec.firmware is not None and len(rec.firmware):
+        fw = rec.firmware
         fw_us = fw.time_ns // 1000
         pos = np.clip(np.searchsorted(rec_us, fw_us), 0, rec_us.size - 1)
         same = rec_us[pos] == fw_us
         fw_row = np.where(same, row[pos], -1)
-        fw_scored = same & scored[pos]
+        fw_scored = same & first_scored[pos]
         fw_values = {"roll": fw.roll_rad, "pitch": fw.pitch_rad, "accel": fw.accel_mps2,
                      "speed": fw.v_mps}
         if np.any(fw_scored):
             firmware = {q: _stats(v, table, fw_row, fw_scored, q) for q, v in fw_values.items()}
     return Evaluation(Path(recording), Path(truth), float(skip_s), len(samples),
-                      int(np.count_nonzero(matched)), int(np.count_nonzero(scored)), aligned_on,
-                      observer, firmware, rec.counters)
+                      int(np.count_nonzero(matched)), int(np.count_nonzero(first_scored)),
+                      aligned_on, scores, firmware, rec.counters)
 
 
 def align(rec_us: np.ndarray, table: Truth) -> tuple[np.ndarray, str]:
@@ -226,10 +251,25 @@ def run_evaluate(
     skip_s: float = DEFAULT_SKIP_S,
     as_json: bool = False,
     stdout: TextIO | None = None,
+    estimators: Sequence[str] = DEFAULT_ESTIMATORS,
+    protocol: str | None = None,
 ) -> int:
     """``ebike-viz evaluate RECORDING --truth TRUTH.csv [--json]``: print the error table; 0."""
-    result = evaluate_recording(recording, truth, config=config, skip_s=skip_s)
+    result = evaluate_recording(recording, truth, config=config, skip_s=skip_s,
+                                estimators=estimators, protocol=protocol)
     out = stdout if stdout is not None else sys.stdout
-    text = json.dumps(result.as_dict(), indent=None) if as_json else result.table()
+    text = (json.dumps(_json_safe(result.as_dict()), allow_nan=False) if as_json
+            else result.table())
     print(text, file=out, flush=True)
     return 0
+
+
+def _json_safe(value: object) -> object:
+    """NaN and ±inf become ``null``: JSON has no such numbers."""
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value

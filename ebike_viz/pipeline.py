@@ -1,7 +1,7 @@
 """The only module that knows every stage: source → decoder → observer → sinks.
 
 Live and replay run the same loop.  A source yields reads; the
-:class:`firmware_bridge.stream.TelemetryStream` decodes them; the
+:class:`firmware_bridge.stream.EbikeV1Decoder` decodes them; the
 :class:`~ebike_viz.observer.ShadowObserver` estimates (shadow mode: nothing
 is ever sent to the bike); each :class:`~ebike_viz.ride.RideBlock` goes to
 every sink.  A sink that fails (viewer gone, disk full) is reported once and
@@ -11,24 +11,25 @@ written by the source's reader thread, so they never wait for any of this.
 
 from __future__ import annotations
 
-import itertools
+import contextlib
 import logging
-import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol, TextIO
+from typing import Protocol
 
-import numpy as np
-
+from ebike_viz.assist import assist_for
 from ebike_viz.config import Config
-from ebike_viz.observer import ShadowObserver
-from ebike_viz.ride import EstimateAligner, RideBlock, RideEvent
+from ebike_viz.estimators.base import DEFAULT_ESTIMATORS, make_estimators
+from ebike_viz.progress import Progress
+from ebike_viz.ride import RideBlock, RideEvent
+from ebike_viz.ride.align import EstimateAligner
+from ebike_viz.sinks.base import Sink
 from ebike_viz.sources import Input
-from firmware_bridge.samples import EstimateSamples, SensorSamples
-from firmware_bridge.stream import Telemetry, TelemetryStream
+from firmware_bridge.decoders import Decoder, Telemetry, make_decoder
+from firmware_bridge.text import printable
 
 log = logging.getLogger(__name__)
 
@@ -36,15 +37,11 @@ log = logging.getLogger(__name__)
 PACE_SLICE_S = 0.05
 
 
-class Sink(Protocol):
-    def write(self, block: RideBlock) -> None: ...
-    def close(self) -> None: ...
-
-
 class PipelineSource(Protocol):
     live: bool
     description: str
     recording_path: Path | None
+    protocol: str  # the device protocol of the bytes it yields
 
     def inputs(self) -> Iterator[Input]: ...
     def stop(self) -> None: ...
@@ -68,61 +65,39 @@ class Summary:
     notes: list[str] = field(default_factory=list)
     counters: dict[str, int] = field(default_factory=dict)
     stopped_by_user: bool = False
+    skipped_bytes: int = 0  # data the app itself skipped (fell behind, recording caps)
+    failed_outputs: list[str] = field(default_factory=list)  # outputs that could not finish
+    estimators: list[str] = field(default_factory=list)
+    protocol: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """Every output finished and nothing was lost to the app itself."""
+        return not self.failed_outputs
 
     def text(self) -> str:
         lines = [
             f"{self.source}: {self.samples} samples ({self.ride_s:.1f} s of ride"
             + (f" at {self.sample_rate_hz:.0f} Hz" if self.sample_rate_hz else "")
-            + f"), {self.lost_frames} lost frames, {self.bad_frames} bad frames, "
+            + f"), {self.lost_frames} frames lost on the link, {self.bad_frames} bad frames, "
             f"{self.outages} outages"
         ]
+        if self.skipped_bytes:
+            lines.append(f"the app itself skipped {self.skipped_bytes} bytes "
+                         "(not lost on the link; see the notes)")
         if self.recording is not None:
             lines.append(f"recording: {self.recording}")
         lines += [f"wrote {p}" for p in self.outputs]
-        lines += [f"note: {n}" for n in self.notes]
+        lines += [f"note: {printable(n)}" for n in self.notes]
         return "\n".join(lines)
-
-
-class Progress:
-    """A one-line progress bar on stderr (a line per 10 % when stderr is not a terminal)."""
-
-    def __init__(self, label: str, *, stream: TextIO | None = None) -> None:
-        self.label = label
-        self.stream = stream or sys.stderr
-        self.tty = self.stream.isatty()
-        self._last = 0.0
-        self._decile = -1
-        self._done = self._total = 0
-
-    def update(self, done: int, total: int, ride_s: float, *, final: bool = False) -> None:
-        if final:  # the end: whatever is left of the file (index, footer) is read too
-            done = total = max(self._total, total)
-        self._done, self._total = done, total
-        frac = done / total if total else 1.0
-        pct = int(frac * 100)  # floor: never show 100 % before the end
-        now = time.monotonic()
-        if self.tty:
-            if final or now - self._last > 0.2:
-                self._last = now
-                bar = "#" * int(frac * 30)
-                self.stream.write(f"\r{self.label} [{bar:<30}] {pct:3d}% "
-                                  f"{done / 1e6:.1f}/{total / 1e6:.1f} MB, {ride_s:.0f} s of ride")
-                if final:
-                    self.stream.write("\n")
-                self.stream.flush()
-        elif int(frac * 10) > self._decile or (final and self._decile < 10):
-            self._decile = int(frac * 10)
-            self.stream.write(f"{self.label} {pct:3d}% {done / 1e6:.1f}/{total / 1e6:.1f} MB, "
-                              f"{ride_s:.0f} s of ride\n")
-            self.stream.flush()
 
 
 class _Guarded:
     """A sink whose failure is reported once and then skipped."""
 
-    def __init__(self, sink: Sink, notes: list[str]) -> None:
+    def __init__(self, sink: Sink, summary: Summary) -> None:
         self.sink = sink
-        self.notes = notes
+        self.summary = summary
         self.alive = True
 
     def write(self, block: RideBlock) -> None:
@@ -135,16 +110,23 @@ class _Guarded:
 
     def close(self) -> None:
         try:
-            self.sink.close()
+            if self.alive:
+                self.sink.close()
+            else:
+                self.sink.abort()
         except Exception as exc:
             self._fail("could not finish", exc)
 
     def _fail(self, what: str, exc: Exception) -> None:
-        self.alive = False
-        name = getattr(self.sink, "name", type(self.sink).__name__)
-        message = f"{name} {what}: {exc}"
+        if self.alive:
+            self.alive = False
+            with contextlib.suppress(Exception):
+                self.sink.abort()
+        label = self.sink.label or self.sink.name or type(self.sink).__name__
+        message = f"{label} {what}: {exc}"
         log.error(message)
-        self.notes.append(message)
+        self.summary.notes.append(message)
+        self.summary.failed_outputs.append(label)
 
 
 class _Pacer:
@@ -169,52 +151,61 @@ def run_pipeline(
     source: PipelineSource,
     *,
     config: Config,
-    sinks: list[Sink],
+    sinks: Sequence[Sink],
+    estimators: Sequence[str] = DEFAULT_ESTIMATORS,
     speed: float | None = None,
     duration_s: float | None = None,
     progress: Progress | None = None,
     stop: threading.Event | None = None,
     on_block: Callable[[RideBlock], None] | None = None,
+    decoder: Decoder | None = None,
 ) -> Summary:
-    """Run ``source`` through decoder and observer into ``sinks``; return the summary.
+    """Run ``source`` through its decoder and the ``estimators`` into ``sinks``.
 
     ``speed``: replay pacing (1.0 = real time); None runs as fast as possible.
     ``duration_s``: stop a live session after this many seconds.  ``stop``:
     set it (e.g. from a SIGINT handler) to end cleanly; queued data is still
-    processed and everything is flushed.
+    processed and everything is flushed.  ``decoder``: the decoder instance
+    (default: built from the source's protocol).  Returns the summary.
     """
     stop = stop or threading.Event()
-    summary = Summary(source.description, recording=getattr(source, "recording_path", None))
-    guarded = [_Guarded(s, summary.notes) for s in sinks]
-    stream = TelemetryStream(mount=config.imu_mount)
-    observer = ShadowObserver(config)
+    summary = Summary(source.description, recording=getattr(source, "recording_path", None),
+                      estimators=list(estimators), protocol=source.protocol)
+    guarded = [_Guarded(s, summary) for s in sinks]
+    stream = decoder or make_decoder(source.protocol, mount=config.imu_mount)
+    runners = make_estimators(list(estimators), config)
     aligner = EstimateAligner()
     pacer = _Pacer(speed, stop) if speed else None
     state = _RunState()
+    watch = _LinkWatch() if source.live else None
     started = time.monotonic()
 
     def emit(tel: Telemetry, events: list[RideEvent], *, flush: bool = False) -> None:
-        samples, fw_roll, fw_pitch = aligner.push(tel.samples, tel.estimates, flush=flush)
+        samples, firmware_at = aligner.push(tel.samples, tel.estimates, flush=flush)
         if not (len(samples) or len(tel.estimates) or tel.logs or tel.hellos or events
-                or tel.reboot_times_ns):
+                or tel.reboot_times_ns or tel.series):
             return
         if state.t0_ns is None and len(samples):
             state.t0_ns = int(samples.time_ns[0])
+        estimates = {e.name: e.process(samples) for e in runners}
         block = RideBlock(
             samples=samples,
-            shadow=observer.process(samples),
-            fw_roll_rad=fw_roll,
-            fw_pitch_rad=fw_pitch,
+            estimates=estimates,
+            assist={name: assist_for(est, samples.wheel_speed_mps, config)
+                    for name, est in estimates.items()},
+            firmware_at_samples=firmware_at,
             firmware=tel.estimates,
             t0_ns=state.t0_ns if state.t0_ns is not None else 0,
             logs=tel.logs,
             hellos=tel.hellos,
             events=tuple(events),
             reboots_ns=tel.reboot_times_ns,
+            series=tel.series,
             counters=stream.counters.as_dict(),
+            device=stream.device,
             wall_from_mono_ns=state.wall_from_mono,
         )
-        for part in _slices(block, int(PACE_SLICE_S * speed * 1e9)) if pacer else [block]:
+        for part in block.slices(int(PACE_SLICE_S * speed * 1e9)) if pacer and speed else [block]:
             if pacer and len(part):
                 if stop.is_set():
                     break  # a paced replay stops at once, mid-block
@@ -234,8 +225,11 @@ def run_pipeline(
                     state.wall_from_mono = first.host_wall_ns - first.host_mono_ns
             tel = stream.feed_chunks([c.data for c in inp.chunks],
                                      [c.host_mono_ns for c in inp.chunks])
-            emit(tel, [RideEvent(e.kind, e.host_mono_ns, e.host_wall_ns, e.text)
-                       for e in inp.events])
+            events = [RideEvent(e.kind, e.host_mono_ns, e.host_wall_ns, e.text)
+                      for e in inp.events]
+            if watch is not None:
+                events += watch.check(stream, time.monotonic_ns(), time.time_ns())
+            emit(tel, events)
             if progress is not None and inp.total_bytes:
                 progress.update(inp.done_bytes, inp.total_bytes, state.ride_s)
             if stop.is_set() or (duration_s is not None
@@ -251,7 +245,7 @@ def run_pipeline(
                 f"the stream ends with a truncated frame ({tail} bytes after the last 0x00, "
                 "dropped); everything before it was processed"
             )
-        emit(_empty_telemetry(), [], flush=True)
+        emit(Telemetry.empty(), [], flush=True)
         for sink in guarded:
             sink.close()
         if progress is not None:
@@ -264,9 +258,46 @@ def run_pipeline(
     summary.lost_frames = c.lost_frames
     summary.bad_frames = c.bad_frames
     summary.outages = getattr(source, "outages", 0)
+    summary.skipped_bytes = getattr(source, "skipped_bytes", 0)
     summary.counters = c.as_dict()
     summary.notes[:0] = list(source.notes)
+    summary.outputs = [path for s in sinks for path in s.outputs]
     return summary
+
+
+#: A live link with no good frame for this long is reported while it lasts.
+STALL_S = 2.0
+
+
+class _LinkWatch:
+    """Live only: say when the link delivers nothing, or only bad frames, for ``STALL_S``."""
+
+    def __init__(self) -> None:
+        self._good = 0
+        self._bad = 0
+        self._since: int | None = None  # monotonic ns of the last good frame (or the start)
+        self._trouble = False
+
+    def check(self, decoder: Decoder, mono_ns: int, wall_ns: int) -> list[RideEvent]:
+        c = decoder.counters
+        if self._since is None:
+            self._since = mono_ns
+        if c.good_frames > self._good:
+            self._good, self._bad, self._since = c.good_frames, c.bad_frames, mono_ns
+            if self._trouble:
+                self._trouble = False
+                return [RideEvent("link_recovered", mono_ns, wall_ns,
+                                  "the link delivers good frames again")]
+            return []
+        if not self._trouble and mono_ns - self._since > STALL_S * 1e9:
+            self._trouble = True
+            if c.bad_frames > self._bad:
+                text = (f"the link delivers only bad frames ({c.bad_frames - self._bad} in "
+                        f"{STALL_S:.0f} s): wrong baud rate or protocol?")
+            else:
+                text = f"no data from the link for {STALL_S:.0f} s"
+            return [RideEvent("link_trouble", mono_ns, wall_ns, text)]
+        return []
 
 
 @dataclass
@@ -290,44 +321,3 @@ class _RunState:
 
     def rate_hz(self) -> float:
         return (self.samples - 1) / self.ride_s if self.ride_s > 0 else 0.0
-
-
-def _empty_telemetry() -> Telemetry:
-    return Telemetry(SensorSamples.empty(), EstimateSamples.empty())
-
-
-def _slices(block: RideBlock, slice_ns: int) -> list[RideBlock]:
-    """Cut a block into pieces of at most ``slice_ns`` of ride time (for paced replay)."""
-    t = block.samples.time_ns
-    if len(t) < 2 or t[-1] - t[0] <= slice_ns:
-        return [block]
-    edges = np.arange(t[0], t[-1], slice_ns)[1:]
-    cuts = [0, *np.searchsorted(t, edges).tolist(), len(t)]
-    out = []
-    for i, (lo, hi) in enumerate(itertools.pairwise(cuts)):
-        if lo == hi:
-            continue
-        t_lo = int(t[lo])
-        t_hi = int(t[hi]) if hi < len(t) else (1 << 62)
-        first = i == 0
-
-        def within(time_ns: int, t_lo: int = t_lo, t_hi: int = t_hi, first: bool = first) -> bool:
-            return (first or time_ns >= t_lo) and time_ns < t_hi
-
-        fw = block.firmware
-        fw_sel = np.array([within(int(x)) for x in fw.time_ns], bool)
-        out.append(RideBlock(
-            samples=block.samples.select(slice(lo, hi)),
-            shadow=block.shadow.select(slice(lo, hi)),
-            fw_roll_rad=block.fw_roll_rad[lo:hi],
-            fw_pitch_rad=block.fw_pitch_rad[lo:hi],
-            firmware=fw.select(fw_sel),
-            t0_ns=block.t0_ns,
-            logs=tuple(m for m in block.logs if within(m.time_us * 1000)),
-            hellos=tuple(m for m in block.hellos if within(m.time_us * 1000)),
-            events=block.events if first else (),
-            reboots_ns=block.reboots_ns if first else (),
-            counters=block.counters,
-            wall_from_mono_ns=block.wall_from_mono_ns,
-        ))
-    return out

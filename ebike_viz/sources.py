@@ -1,8 +1,10 @@
 """Where the bytes come from: a port (or socket) live, a recording or capture, a simulator.
 
 Every source yields :class:`Input` batches: the reads exactly as they came
-(:class:`firmware_bridge.transport.RawChunk`, with host times) and link
-events.  Live sources record every read themselves (the reader thread writes
+(:class:`firmware_bridge.chunks.RawChunk`, with host times) and link
+events, and names the device protocol they hold (``protocol``), which picks
+the decoder.  Replay imports no pyserial: the live classes load the transport
+only when built.  Live sources record every read themselves (the reader thread writes
 the MCAP file), so the recording never depends on the rest of the app.
 """
 
@@ -16,12 +18,19 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ebike_viz.config import Config
 from firmware_bridge import recording as rec
+from firmware_bridge.chunks import DEFAULT_BAUDRATE, RawChunk
+from firmware_bridge.decoders import DEFAULT_PROTOCOL
 from firmware_bridge.errors import PortError
-from firmware_bridge.ports import resolve_port
-from firmware_bridge.transport import DEFAULT_BAUDRATE, LinkEvent, LiveLink, RawChunk
+
+if TYPE_CHECKING:
+    from firmware_bridge.transport import LinkEvent
+
+#: Metadata key of a recording that names the protocol of its bytes.
+PROTOCOL_KEY = "protocol"
 
 log = logging.getLogger(__name__)
 
@@ -72,11 +81,14 @@ class ReplaySource:
 
     live = False
 
-    def __init__(self, path: str | Path, *, block_bytes: int = rec.BLOCK_BYTES) -> None:
+    def __init__(self, path: str | Path, *, block_bytes: int = rec.BLOCK_BYTES,
+                 protocol: str | None = None) -> None:
         self.source = rec.open_source(path, block_bytes=block_bytes)
         self.path = self.source.path
         self.description = f"{self.source.kind.value} {self.path}"
         self.recording_path: Path | None = None
+        #: ``protocol`` (--protocol) wins; else what the recording says; raw captures: v1
+        self.protocol = protocol or self.source.metadata.get(PROTOCOL_KEY) or DEFAULT_PROTOCOL
 
     def inputs(self) -> Iterator[Input]:
         total = self.source.size_bytes
@@ -124,7 +136,12 @@ class LiveSource:
         config: Config,
         cadence_s: float = LIVE_CADENCE_S,
         extra_metadata: dict[str, str] | None = None,
+        protocol: str = DEFAULT_PROTOCOL,
     ) -> None:
+        from firmware_bridge.ports import resolve_port
+        from firmware_bridge.transport import LiveLink
+
+        self.protocol = protocol
         self.port = resolve_port(port) if port == "auto" else port
         self.baud = baud
         self.cadence_s = cadence_s
@@ -140,6 +157,7 @@ class LiveSource:
                 ) from None
             metadata = {
                 "port": self.port, "baud": baud, "app_version": rec.app_version(),
+                PROTOCOL_KEY: protocol,
                 "config": config.to_toml(), **(extra_metadata or {}),
             }
             self.recorder = rec.create_recording(record_dir, metadata=metadata)
@@ -191,13 +209,30 @@ class LiveSource:
         return out
 
     @property
+    def recording_error(self) -> str | None:
+        """Why the recording stopped or dropped data, once that happened (else None)."""
+        return self.link.recording_error
+
+    @property
+    def skipped_bytes(self) -> int:
+        """Bytes the app itself did not decode (it fell behind), not lost on the link."""
+        return int(getattr(self.link.queue, "dropped_bytes", 0))
+
+    @property
     def outages(self) -> int:
         return self.link.stats.outages
 
-    def close(self) -> None:
+    def close(self, *, discard_if_empty: bool = False) -> None:
+        """Stop the link and finish the recording; with ``discard_if_empty`` a recording
+        that received nothing is removed (Ctrl-C during start-up leaves no empty ride)."""
         self.link.stop()
-        if self.recorder is not None:
+        if self.recorder is not None and not self.recorder.closed:
             self.recorder.close()
+            if discard_if_empty and self.recorder.raw_messages == 0:
+                self.recorder.path.unlink(missing_ok=True)
+                self.discarded = True
+
+    discarded = False
 
 
 class SimulatedPort:

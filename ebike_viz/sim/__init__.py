@@ -24,6 +24,7 @@ Layers (each module is pure numpy/scipy except :mod:`outputs` and :mod:`command`
 
 from __future__ import annotations
 
+from ebike_viz.errors import ScenarioError, SimulationError
 from ebike_viz.sim.command import (
     Simulation,
     compare_assist,
@@ -31,7 +32,6 @@ from ebike_viz.sim.command import (
     simulate,
     truth_path_for,
 )
-from ebike_viz.sim.errors import ScenarioError, SimulationError
 from ebike_viz.sim.faults import FaultReport, FaultSpec, parse_faults
 from ebike_viz.sim.ride import ASSIST_MODES, SimulatedRide, simulate_ride
 from ebike_viz.sim.scenario import Scenario, builtin_names, load_scenario

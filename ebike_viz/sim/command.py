@@ -18,7 +18,7 @@ from typing import TextIO
 import numpy as np
 
 from ebike_viz.config import Config
-from ebike_viz.sim.errors import SimulationError
+from ebike_viz.errors import SimulationError
 from ebike_viz.sim.faults import (
     DISCONNECT_S,
     FaultReport,
@@ -129,11 +129,13 @@ def run_simulate(
     truth: Path | str | None = None,
     stop: threading.Event | None = None,
     stdout: TextIO | None = None,
+    force: bool = False,
 ) -> int:
     """``ebike-viz simulate``: write ``out`` (``.bin``/``.mcap`` + truth CSV) or serve a live port.
 
     Returns the exit code (0).  Bad input raises :class:`SimulationError` with
-    a one-line message before anything is simulated.
+    a one-line message before anything is simulated.  An existing ``out`` or
+    ``truth`` file is never replaced unless ``force``.
     """
     print_ = _printer(stdout)
     chosen = [out is not None, bool(pty), tcp_port is not None]
@@ -155,6 +157,12 @@ def run_simulate(
         _check_writable(out_path)
     if truth_path is not None:
         _check_writable(truth_path)
+        if out_path is not None and _same_file(truth_path, out_path):
+            raise SimulationError(f"--truth {truth_path} is the --out file: give each its own name")
+    for path, flag in ((out_path, "--out"), (truth_path, "--truth")):
+        if path is not None and path.exists() and not force:
+            raise SimulationError(f"{flag} {path} already exists: choose another name, or pass "
+                                  "--force to replace it")
     if tcp_port is not None and not 0 <= int(tcp_port) <= 65535:
         raise SimulationError(f"TCP port {tcp_port} is not in 0–65535")
 
@@ -230,6 +238,13 @@ def recording_metadata(sim: Simulation, scenario: str, faults: list[str] | None)
         "assist_mode": r.assist_mode,
         "faults": ",".join(faults or []),
     }
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and a.samefile(b))
+    except OSError:
+        return False
 
 
 def _check_writable(path: Path) -> None:

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ebike_viz.sim.errors import SimulationError
+from ebike_viz.errors import SimulationError
 from ebike_viz.sim.wire import WireStream
 from firmware_bridge.messages import MessageType
 

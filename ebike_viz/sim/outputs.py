@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ebike_viz.sim.errors import SimulationError
+from ebike_viz.errors import SimulationError
 from ebike_viz.sim.wire import WireStream
 from firmware_bridge.errors import RecordingError
 from firmware_bridge.recording import RecordingWriter

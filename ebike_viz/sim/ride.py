@@ -8,7 +8,7 @@ says where its force comes from:
 * ``off``: no motor force (the unassisted ride).
 * ``truth``: eq. (2) (:func:`ebike_viz.assist.assist_command`) on the true
   acceleration, slope and speed — an ideal sensor.
-* ``observer``: eq. (2) from :class:`ebike_viz.observer.ShadowObserver` run on
+* ``observer``: eq. (2) from the paper's observer (estimator ``paper``) run on
   the simulated samples exactly as the bridge decodes them.
 
 The motor force changes the ride, which changes the sensors, which change the
@@ -33,12 +33,13 @@ from typing import Any
 
 import numpy as np
 
-from ebike_viz.assist import assist_command
+from ebike_viz.assist import assist_command, assist_for
 from ebike_viz.config import Config
+from ebike_viz.errors import SimulationError
+from ebike_viz.estimators.base import Estimates
+from ebike_viz.estimators.paper import PaperObserver
 from ebike_viz.frames import GRAVITY_MPS2
-from ebike_viz.observer import Estimates, ShadowObserver
 from ebike_viz.sim import dynamics, kinematics, sensors
-from ebike_viz.sim.errors import SimulationError
 from ebike_viz.sim.scenario import Scenario
 from firmware_bridge.messages import ESTIMATE_DTYPE, SENSOR_DTYPE, MessageType, Status
 from firmware_bridge.samples import SensorSamples, sensor_to_si
@@ -277,10 +278,11 @@ class _Bench:
     ]:
         """Close the assist loop window by window; returns ride, kinematics, records, estimates."""
         n, tl = self.n, self.timeline
-        observer = ShadowObserver(self.config) if mode == "observer" else None
+        observer = PaperObserver(self.config) if mode == "observer" else None
         window = n if mode == "off" else max(int(self.rate * LOOP_WINDOW_S), 8)
         parts: list[tuple[dynamics.Longitudinal, kinematics.Kinematics | None,
                           np.ndarray | None, Estimates | None]] = []
+        commands: list[np.ndarray] = []  # what the firmware computed from each final sample
         state = dynamics.RideState()
         lo, last_command, passes = 0, 0.0, 0
         guess = np.zeros(min(window, n))
@@ -298,7 +300,8 @@ class _Bench:
                 kin, records = self.measure(lo, hi, ride)
                 chunk, sent = self.samples(lo, hi, records)
                 est = _spread(copy.deepcopy(observer).process(chunk), sent)
-                command = est.motor_force_N
+                command = assist_for(est, _spread_array(chunk.wheel_speed_mps, sent),
+                                     self.config).motor_force_N
             else:
                 command = np.zeros(hi - lo)
             applied = delayed_command(command, tl, lo, last_command)
@@ -312,6 +315,7 @@ class _Bench:
                     observer.process(chunk)
                 state = ride.state_at(done)
                 last_command = float(command[done - 1])
+                commands.append(np.asarray(command[:done], float))
             guess = applied[done:]
             lo += done
         ride = dynamics.concat([p[0] for p in parts])
@@ -325,7 +329,8 @@ class _Bench:
             est = None
             if sends:
                 chunk, sent = self.samples(0, n, records)
-                est = _spread(ShadowObserver(self.config).process(chunk), sent)
+                est = _spread(PaperObserver(self.config).process(chunk), sent)
+        stamp_commands(records, np.concatenate(commands) if commands else np.zeros(n))
         estimate = estimate_records(est, tl) if sends else None
         return ride, kin, records, estimate, passes
 
@@ -365,14 +370,25 @@ def delayed_command(
     return np.where(ok, np.rint(before * 10.0) / 10.0, 0.0)
 
 
+def stamp_commands(records: np.ndarray, command_N: np.ndarray) -> None:
+    """Protocol 1.1: each SENSOR frame carries the force computed from that very sample
+    (applied until the next one), at the wire's 0.1 N; ASSIST_ACTIVE follows it."""
+    motor_dN = np.rint(np.asarray(command_N, float) * 10.0).clip(-32768, 32767).astype(np.int16)
+    records["motor_force"] = motor_dN
+    status = records["status"] & ~np.uint8(Status.ASSIST_ACTIVE)
+    records["status"] = status | np.where(motor_dN != 0, int(Status.ASSIST_ACTIVE), 0).astype(
+        np.uint8)
+
+
+def _spread_array(value: np.ndarray, sent: np.ndarray) -> np.ndarray:
+    full = np.zeros((sent.size, *value.shape[1:]), value.dtype)
+    full[sent] = value
+    return full
+
+
 def _spread(est: Estimates, sent: np.ndarray) -> Estimates:
-    out = {}
-    for f in dataclasses.fields(est):
-        value = getattr(est, f.name)
-        full = np.zeros((sent.size, *value.shape[1:]), value.dtype)
-        full[sent] = value
-        out[f.name] = full
-    return Estimates(**out)
+    return Estimates(**{f.name: _spread_array(getattr(est, f.name), sent)
+                        for f in dataclasses.fields(est)})
 
 
 def estimate_records(est: Estimates, timeline: Timeline) -> np.ndarray:
@@ -386,9 +402,9 @@ def estimate_records(est: Estimates, timeline: Timeline) -> np.ndarray:
     def i16(x: np.ndarray) -> np.ndarray:
         return np.clip(np.rint(x), -32768, 32767).astype(np.int16)
 
-    rec["g_s"] = i16(est.state[:, :3] * 1000.0)
-    rec["a_lpf"] = i16(est.state[:, 3] * 1000.0)
-    rec["v"] = i16(est.state[:, 4] * 1000.0)
+    rec["g_s"] = i16(est.gravity_mps2 * 1000.0)
+    rec["a_lpf"] = i16(est.a_lpf_mps2 * 1000.0)
+    rec["v"] = i16(est.speed_mps * 1000.0)
     rec["accel"] = i16(est.accel_mps2 * 1000.0)
     rec["roll"] = i16(np.degrees(est.roll_rad) * 100.0)
     rec["pitch"] = i16(np.degrees(est.pitch_rad) * 100.0)

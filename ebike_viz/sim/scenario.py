@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ebike_viz.config import typed_table
-from ebike_viz.sim.errors import ScenarioError
+from ebike_viz.errors import ScenarioError
 from ebike_viz.sim.route import Route, Segment
 
 ACCEL_RANGES_G = (2, 4, 8, 16)

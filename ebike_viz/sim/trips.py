@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from ebike_viz.sim.errors import ScenarioError
+from ebike_viz.errors import ScenarioError
 
 GRID_M = 2.0  # track resampling step
 PIECE_M = 20.0  # route segments along straights

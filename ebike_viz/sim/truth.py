@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ebike_viz.sim.errors import SimulationError
+from ebike_viz.errors import SimulationError
 from ebike_viz.sim.kinematics import contact_position
 from ebike_viz.sim.ride import SimulatedRide
 

@@ -1,6 +1,7 @@
 """The simulated firmware's byte stream: frames in the order the bike sends them.
 
-Per firmware boot: a boot HELLO and a boot LOG, then for every sample its
+Per firmware boot (protocol 1.1): a boot HELLO with seq 0 and a fresh boot id
+first, a boot LOG, then for every sample its
 SENSOR frame and (when the firmware runs the observer) its ESTIMATE frame with
 the same ``t_us``; a HELLO before the first sample of every new second since
 boot and a LOG now and then.  ``seq`` counts every frame of a boot from 0.
@@ -70,6 +71,11 @@ def frame_rows(payloads: np.ndarray) -> np.ndarray:
     for i in range(0, n, _FRAME_BLOCK):
         out[i : i + _FRAME_BLOCK] = encode_payload_rows(payloads[i : i + _FRAME_BLOCK])
     return out
+
+
+def boot_id_of(seed: int, segment: int) -> int:
+    """Protocol 1.1 boot id of a simulated boot: a random non-zero number drawn at boot."""
+    return int(np.random.default_rng([seed, segment, 0xB007]).integers(1, 1 << 32))
 
 
 def ride_stream(ride: SimulatedRide) -> WireStream:
@@ -154,13 +160,14 @@ def _segment_stream(ride: SimulatedRide, seg: int) -> WireStream:
         pieces_len[n_extra + n :] = est_frames.shape[1]
     extra_frames = []
     flags = int(HelloFlags.SENDS_ESTIMATE) if sends_estimate else 0
+    boot_id = boot_id_of(ride.seed, seg)
     veh = ride.scenario.vehicle
     for (_, since, kind, level, text), s in zip(extras, seq_extra.tolist(), strict=True):
         clock = (clock_at_boot + since) % WRAP_US
         if kind == "hello":
             msg: msgs.Message = msgs.Hello(s & 0xFFFF, clock, FIRMWARE_VERSION, ride.rate_hz,
                                            veh.wheel_circumference_mm, veh.ticks_per_rev, flags,
-                                           DEVICE_NAME)
+                                           DEVICE_NAME, boot_id)
         else:
             msg = msgs.Log(s & 0xFFFF, clock, level, text)
         extra_frames.append(encode_message(msg))

@@ -1,4 +1,4 @@
-"""Rerun output: an .rrd file and/or a viewer, fed in columns.
+"""Outputs ``rrd`` (a Rerun file) and ``viewer`` (a Rerun viewer), fed in columns.
 
 Each :class:`RideBlock` becomes a short list of ``send_columns`` calls (a
 few entities with several series each, see :mod:`ebike_viz.blueprint`), never
@@ -35,11 +35,16 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ebike_viz import blueprint as bp
+from ebike_viz.errors import UsageError
 from ebike_viz.ride import RideBlock
+from ebike_viz.ride.link_health import LinkHealth, Second
+from ebike_viz.ride.track import DeadReckoning
+from ebike_viz.sinks import register_sink
+from ebike_viz.sinks.base import DEFAULT_VIEWER_PORT, PendingFile, Sink, SinkOptions
+from firmware_bridge.text import printable
 
 log = logging.getLogger(__name__)
 
-DEFAULT_VIEWER_PORT = 9876
 #: Transforms and path points per second of ride (the plots keep every sample).
 POSE_RATE_HZ = 10.0
 PATH_RATE_HZ = 10.0
@@ -201,6 +206,8 @@ class _Output:
                         self.rec.send_columns(entity, indexes=a, columns=b)
                     elif kind == "static":
                         self.rec.log(entity, b, static=True)
+                    elif kind == "blueprint":
+                        self.rec.send_blueprint(b)
                     else:  # "at": one archetype at one firmware time
                         self.rec.set_time(bp.FIRMWARE_TIME, duration=a)
                         self.rec.log(entity, b)
@@ -246,9 +253,7 @@ class _Output:
 class _Track:
     """Dead reckoning and decimation state carried across blocks."""
 
-    heading: float = 0.0
-    pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    last_ns: int | None = None
+    reckoning: DeadReckoning = field(default_factory=DeadReckoning)
     next_pose_ns: int | None = None
     next_path_ns: int | None = None
     piece: int = 0
@@ -261,39 +266,67 @@ class _Track:
     pose_quat: list[np.ndarray] = field(default_factory=list)
 
 
-class RerunSink:
+#: Series colours per estimator, in run order (roll/pitch pairs, then the single series).
+_PALETTE = [((220, 60, 60), (60, 110, 230)), ((240, 150, 20), (40, 170, 170)),
+            ((170, 60, 200), (40, 170, 80)), ((200, 200, 60), (120, 80, 40))]
+_FIRMWARE = ((250, 170, 170), (160, 190, 250))
+_GREY = (150, 150, 150)
+
+
+class RerunSink(Sink):
     """The ride in Rerun: ``save`` an .rrd file, and/or stream to a ``viewer``."""
 
-    name = "Rerun output"
+    name = "rrd"
 
     def __init__(self, *, save: str | Path | None = None, viewer: ViewerTarget | None = None,
-                 live: bool = False, say: Callable[[str], None] | None = None) -> None:
+                 live: bool = False, say: Callable[[str], None] | None = None,
+                 estimators: tuple[str, ...] = ()) -> None:
         self.live = live
+        self.estimators = estimators
         self._say = say or (lambda text: log.warning("%s", text))
-        self.outputs: list[_Output] = []
+        self.outputs_: list[_Output] = []
+        self._all_outputs: list[_Output] = []
         self.viewer_process: subprocess.Popen | None = None
         self._static_sent = False
+        self._seen: set[str] = set()  # estimators and device series given their series styles
         self._track = _Track()
-        self._link_second: int | None = None
-        self._link_acc = np.zeros(3)  # samples, lost, bad in the current second
+        self._health = LinkHealth()
         self._last_sample_ns: int | None = None
-        self._last_host: np.datetime64 | None = None
         self._t0_ns = 0
         self._last_block: RideBlock | None = None
+        self._said_no_force = False
+        self._device_view = False
+        self._pending: PendingFile | None = None
+        self.save_path: Path | None = None
+        self.label = "Rerun output"
         recording_id = str(uuid.uuid4())
         blueprint = bp.default_blueprint()
         if save is not None:
-            path = Path(save)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with open(path, "wb"):  # fail here, with the path in the message, not in a thread
-                pass
-            self.save_path = path
-            self.outputs.append(_Output(
-                f"Rerun file {path}", lambda rec: rec.save(str(path), default_blueprint=blueprint),
+            self._pending = PendingFile(save)
+            self.save_path = self._pending.path
+            temp = str(self._pending.temp)
+            self.label = f"Rerun file {self.save_path}"
+            self._add_output(_Output(
+                self.label, lambda rec: rec.save(temp, default_blueprint=blueprint),
                 drop=False, max_blocks=FILE_QUEUE_BLOCKS, say=self._say,
                 recording_id=recording_id, coalesce_s=FILE_COALESCE_S))
         if viewer is not None:
             self._add_viewer(viewer, blueprint, recording_id)
+
+    def _add_output(self, output: _Output) -> None:
+        self.outputs_.append(output)
+        self._all_outputs.append(output)
+
+    @classmethod
+    def open(cls, target: str, options: SinkOptions) -> RerunSink:
+        return cls(save=target, live=options.live, say=options.say,
+                   estimators=options.estimators)
+
+    @property
+    def outputs(self) -> list[Path]:
+        if self._pending is None or not self._pending.done or self.save_path is None:
+            return []
+        return [self.save_path] if self.save_path.exists() else []
 
     def _add_viewer(self, viewer: ViewerTarget, blueprint: rrb.Blueprint, recording_id: str
                     ) -> None:
@@ -312,7 +345,8 @@ class RerunSink:
                 self._say(f"no Rerun viewer at {url} ({problem}); going on without it "
                           "(start one with `rerun`, or use --save FILE.rrd)")
                 return
-        self.outputs.append(_Output(
+        self.label = f"viewer at {url}"
+        self._add_output(_Output(
             f"viewer at {url}", lambda rec: rec.connect_grpc(url, default_blueprint=blueprint),
             drop=True, max_blocks=VIEWER_QUEUE_BLOCKS, say=self._say, recording_id=recording_id,
             probe=lambda: _reachable(url, 0.5)))
@@ -320,60 +354,109 @@ class RerunSink:
     # -- the sink -------------------------------------------------------------------------------
 
     def write(self, block: RideBlock) -> None:
-        if not self.outputs:
+        if not self.outputs_:
             return
         commands: list[Command] = []
         if not self._static_sent:
             commands += self._static()
             self._static_sent = True
+        commands += self._styles(block)
         commands += self._commands(block)
         self._last_block = block
         if commands:
-            for out in self.outputs:
+            for out in self.outputs_:
                 out.submit(commands)
 
     def close(self) -> None:
-        tail = self._link_flush(final=True) + self._path_flush(force=True)
+        tail = self._link_rows(self._health.finish(self._t0_ns)) + self._path_flush(force=True)
         if self._last_block is not None:
             tail += self._pose_flush(self._last_block, force=True)
-        for out in self.outputs:
+        for out in self.outputs_:
             if tail:
                 out.submit(tail)
             # a file must be finished; a viewer that is not answering is not waited for long
             out.close(timeout_s=VIEWER_CLOSE_S if out.drops else 120.0)
+        self.outputs_ = []
+        if self._pending is not None and not self._pending.done:
+            failed = [o.error for o in self._file_outputs if o.error]
+            if failed:
+                self._pending.discard()
+                raise OSError(f"cannot write {self.save_path}: {failed[0]}")
+            self._pending.commit()
+
+    def abort(self) -> None:
+        for out in self.outputs_:
+            out.close(timeout_s=VIEWER_CLOSE_S)
+        self.outputs_ = []
+        if self._pending is not None:
+            self._pending.discard()
+
+    @property
+    def _file_outputs(self) -> list[_Output]:
+        return [o for o in self._all_outputs if not o.drops]
 
     @property
     def dropped_blocks(self) -> int:
-        return sum(o.dropped for o in self.outputs)
+        return sum(o.dropped for o in self._all_outputs)
 
     # -- conversion ----------------------------------------------------------------------------
 
     def _static(self) -> list[Command]:
-        def lines(entity: str, names: list[str], colors: list[tuple[int, int, int]]) -> Command:
-            return ("static", entity, None, rr.SeriesLines(names=names, colors=colors))
-
-        red, blue, green, orange, grey = (220, 60, 60), (60, 110, 230), (40, 170, 80), \
-            (240, 150, 20), (150, 150, 150)
+        red, blue, green, orange = (220, 60, 60), (60, 110, 230), (40, 170, 80), (240, 150, 20)
         return [
-            lines(bp.ATTITUDE_SHADOW, ["roll (shadow)", "pitch (shadow)"], [red, blue]),
-            lines(bp.ATTITUDE_FIRMWARE, ["roll (firmware)", "pitch (firmware)"],
-                  [(250, 170, 170), (160, 190, 250)]),
-            lines(bp.YAW_RATE, ["yaw rate (shadow)"], [green]),
-            lines(bp.MOTION_SHADOW, ["acceleration (shadow, eq. 17)", "speed (observer)",
-                                     "wheel speed"], [red, blue, grey]),
-            lines(bp.MOTION_FIRMWARE, ["acceleration (firmware)", "speed (firmware)"],
-                  [(250, 170, 170), (160, 190, 250)]),
-            lines(bp.ASSIST, ["shadow command", "mass comp.", "gravity comp.", "friction comp.",
-                              "firmware command", "shadow − firmware"],
-                  [(235, 235, 235), red, blue, green, orange, (170, 60, 200)]),
-            lines(bp.IMU_ACCEL, ["forward", "left", "up"], [red, green, blue]),
-            lines(bp.IMU_GYRO, ["forward (roll rate)", "left", "up (yaw rate)"], [red, green, blue]),
-            lines(bp.LINK_RATE, ["samples/s"], [green]),
-            lines(bp.LINK_ERRORS, ["lost frames/s", "bad frames/s"], [orange, red]),
-            lines(bp.LINK_UP, ["link up"], [blue]),
+            _lines(bp.ATTITUDE_FIRMWARE, ["roll (firmware)", "pitch (firmware)"], list(_FIRMWARE)),
+            _lines(bp.MOTION_WHEEL, ["wheel speed"], [_GREY]),
+            _lines(bp.MOTION_FIRMWARE, ["acceleration (firmware)", "speed (firmware)"],
+                   list(_FIRMWARE)),
+            _lines(bp.ASSIST_FIRMWARE, ["firmware command"], [orange]),
+            _lines(bp.IMU_ACCEL, ["forward", "left", "up"], [red, green, blue]),
+            _lines(bp.IMU_GYRO, ["forward (roll rate)", "left", "up (yaw rate)"],
+                   [red, green, blue]),
+            _lines(bp.LINK_RATE, ["samples/s"], [green]),
+            _lines(bp.LINK_ERRORS, ["lost frames/s", "bad frames/s"], [orange, red]),
+            _lines(bp.LINK_UP, ["link up"], [blue]),
             ("static", bp.BIKE_SHAPE, None, _bike_drawing()),
             ("static", bp.WORLD, None, rr.ViewCoordinates.RIGHT_HAND_Z_UP),
         ]
+
+    def _styles(self, block: RideBlock) -> list[Command]:
+        """Series names and colours of estimators and device series seen for the first time."""
+        out: list[Command] = []
+        for i, name in enumerate(block.estimates):
+            if name in self._seen:
+                continue
+            self._seen.add(name)
+            c1, c2 = _PALETTE[i % len(_PALETTE)]
+            out += [
+                _lines(bp.attitude(name), [f"roll ({name})", f"pitch ({name})"], [c1, c2]),
+                _lines(bp.yaw_rate(name), [f"yaw rate ({name})"], [c1]),
+                _lines(bp.motion(name), [f"acceleration ({name})", f"speed ({name})"], [c1, c2]),
+                _lines(bp.assist(name), [f"command ({name})", f"mass comp. ({name})",
+                                         f"gravity comp. ({name})", f"friction comp. ({name})",
+                                         f"{name} − firmware"],
+                       [c1, (235, 120, 120), (120, 150, 235), (100, 200, 120), (170, 60, 200)]),
+            ]
+        for series in block.series:
+            key = f"series:{series.name}"
+            if key in self._seen:
+                continue
+            self._seen.add(key)
+            names = list(series.columns)
+            out.append(_lines(bp.device(series.name), names,
+                              [_PALETTE[k % len(_PALETTE)][k // len(_PALETTE) % 2]
+                               for k in range(len(names))]))
+            if not self._device_view:
+                self._device_view = True
+                out.append(("blueprint", "", None, bp.default_blueprint(device_values=True)))
+        device = block.device
+        if device is not None and not device.sends_motor_force and not self._said_no_force:
+            self._said_no_force = True
+            out.append(("columns", bp.LOG_LINK, self._times(block, np.array([block.t0_ns])),
+                        rr.TextLog.columns(
+                            text=["this device commands no motor force: the assist view shows "
+                                  "the shadow commands only"],
+                            level=[rr.TextLogLevel.INFO])))
+        return out
 
     def _time_arrays(self, block: RideBlock, time_ns: np.ndarray,
                      host_ns: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -392,8 +475,10 @@ class RerunSink:
 
     def _commands(self, block: RideBlock) -> list[Command]:
         out: list[Command] = []
-        s, e = block.samples, block.shadow
+        s = block.samples
         n = len(s)
+        self._t0_ns = block.t0_ns
+        sends_force = block.device is None or block.device.sends_motor_force
         if n:
             host = s.host_ns if np.all(s.host_ns >= 0) else None
             times = self._time_arrays(block, s.time_ns, host)
@@ -402,18 +487,23 @@ class RerunSink:
             def scalars(entity: str, *cols: np.ndarray) -> None:
                 out.append(_batch(entity, times, rr.Scalars, scalars=np.column_stack(cols)))
 
-            scalars(bp.ATTITUDE_SHADOW, deg(e.roll_rad), deg(e.pitch_rad))
-            scalars(bp.YAW_RATE, deg(e.yaw_rate_radps))
-            scalars(bp.MOTION_SHADOW, e.accel_mps2, e.speed_mps, s.speed_mps)
-            scalars(bp.ASSIST, e.motor_force_N, e.mass_N, e.gravity_N, e.friction_N,
-                    s.fw_motor_force_N, e.motor_force_N - s.fw_motor_force_N)
+            for name, e in block.estimates.items():
+                a = block.assist[name]
+                scalars(bp.attitude(name), deg(e.roll_rad), deg(e.pitch_rad))
+                scalars(bp.yaw_rate(name), deg(e.yaw_rate_radps))
+                scalars(bp.motion(name), e.accel_mps2, e.speed_mps)
+                diff = a.motor_force_N - s.fw_motor_force_N if sends_force else np.full(n, np.nan)
+                scalars(bp.assist(name), a.motor_force_N, a.mass_N, a.gravity_N, a.friction_N,
+                        diff)
+            scalars(bp.MOTION_WHEEL, s.wheel_speed_mps)
+            if sends_force:
+                scalars(bp.ASSIST_FIRMWARE, s.fw_motor_force_N)
             scalars(bp.IMU_ACCEL, s.accel_mps2)
             scalars(bp.IMU_GYRO, deg(s.gyro_radps))
             self._last_sample_ns = int(s.time_ns[-1])
-            if host is not None:
-                self._last_host = host[-1]
-            out += self._link(block)
-            out += self._poses(block)
+            out += self._link_rows(self._health.push(s, block.t0_ns))
+            if block.primary is not None:
+                out += self._poses(block)
         fw = block.firmware
         if len(fw):
             times = self._time_arrays(block, fw.time_ns)
@@ -421,17 +511,22 @@ class RerunSink:
                 [np.degrees(fw.roll_rad), np.degrees(fw.pitch_rad)])))
             out.append(_batch(bp.MOTION_FIRMWARE, times, rr.Scalars,
                               scalars=np.column_stack([fw.accel_mps2, fw.v_mps])))
+        for series in block.series:
+            if len(series):
+                out.append(_batch(bp.device(series.name), self._time_arrays(block, series.time_ns),
+                                  rr.Scalars, scalars=np.column_stack(list(series.columns.values()))))
         if block.logs:
             t = np.array([m.time_us * 1000 for m in block.logs], np.int64)
             out.append(("columns", bp.LOG_FIRMWARE, self._times(block, t), rr.TextLog.columns(
-                text=[m.message.text for m in block.logs],
-                level=[_LEVELS.get(m.message.level, rr.TextLogLevel.INFO) for m in block.logs])))
+                text=[printable(m.message.text) for m in block.logs],  # type: ignore[union-attr]
+                level=[_LEVELS.get(m.message.level, rr.TextLogLevel.INFO)  # type: ignore[union-attr]
+                       for m in block.logs])))
         if block.events:
             out += self._events(block)
         if block.reboots_ns:
             t = np.array(block.reboots_ns, np.int64)
             out.append(("columns", bp.LOG_LINK, self._times(block, t), rr.TextLog.columns(
-                text=["firmware reboot: clock and sequence restarted, observer restarted"] * len(t),
+                text=["firmware reboot: clock and sequence restarted, estimators restarted"] * len(t),
                 level=[rr.TextLogLevel.WARN] * len(t))))
         return out
 
@@ -448,7 +543,7 @@ class RerunSink:
             return idx
 
         out: list[Command] = [("columns", bp.LOG_LINK, index(list(events)), rr.TextLog.columns(
-            text=[ev.text for ev in events],
+            text=[printable(ev.text) for ev in events],
             level=[rr.TextLogLevel.WARN if ev.kind == "link_down" else rr.TextLogLevel.INFO
                    for ev in events]))]
         state = [ev for ev in events if ev.kind in ("link_open", "link_up", "link_down")]
@@ -457,42 +552,7 @@ class RerunSink:
                 scalars=np.array([[0.0 if ev.kind == "link_down" else 1.0] for ev in state]))))
         return out
 
-    def _link(self, block: RideBlock) -> list[Command]:
-        """Samples, lost and bad frames per second of firmware time."""
-        s = block.samples
-        second = (s.time_ns - block.t0_ns) // 1_000_000_000
-        rows: list[tuple[int, np.ndarray]] = []
-        start = 0
-        for k in [*np.flatnonzero(np.diff(second)).tolist(), len(s) - 1]:
-            sec = int(second[start])
-            part = slice(start, k + 1)
-            acc = np.array([k + 1 - start, s.lost_before[part].sum(), s.bad_before[part].sum()])
-            if self._link_second is None:
-                self._link_second = sec
-            if sec != self._link_second:
-                rows.append((self._link_second, self._link_acc))
-                self._link_second, self._link_acc = sec, acc
-            else:
-                self._link_acc = self._link_acc + acc
-            start = k + 1
-        return self._link_rows(rows)
-
-    def _link_flush(self, *, final: bool) -> list[Command]:
-        """The ride's last, partial second: samples/s over the part it covers (so the rate
-        does not seem to collapse at the end); lost and bad frames as counted."""
-        if self._link_second is None or not final or self._last_sample_ns is None:
-            return []
-        acc, sec = self._link_acc, self._link_second
-        self._link_second = None
-        count = acc[0]
-        covered_ns = (self._last_sample_ns - self._t0_ns) - sec * 1_000_000_000
-        if count < 2 or covered_ns <= 0:
-            return []
-        covered_s = covered_ns * 1e-9 * count / (count - 1)  # n samples span n − 1 intervals
-        rate = np.array([count / min(covered_s, 1.0), acc[1], acc[2]])
-        return self._link_rows([(sec, rate)])
-
-    def _link_rows(self, rows: list[tuple[int, np.ndarray]]) -> list[Command]:
+    def _link_rows(self, rows: list[Second]) -> list[Command]:
         if not rows:
             return []
         # one row per second, stamped at its end
@@ -505,19 +565,13 @@ class RerunSink:
         ]
 
     def _poses(self, block: RideBlock) -> list[Command]:
-        """Dead reckoning (speed × heading from yaw rate, climb from pitch) and decimation."""
-        s, e, tr = block.samples, block.shadow, self._track
+        """The first estimator's dead-reckoned track (:mod:`ebike_viz.ride.track`), decimated."""
+        name = block.primary
+        assert name is not None
+        s, e, forces, tr = block.samples, block.estimates[name], block.assist[name], self._track
         t = s.time_ns
-        prev = tr.last_ns if tr.last_ns is not None else int(t[0])
-        dt = np.diff(t, prepend=prev) * 1e-9
-        dt[(dt < 0) | (dt > 1.0)] = 0.0  # a gap or reboot: do not extrapolate across it
-        heading = tr.heading + np.cumsum(e.yaw_rate_radps * dt)
-        step = e.speed_mps * dt
-        cp = np.cos(e.pitch_rad)
-        xyz = tr.pos + np.cumsum(np.column_stack([
-            step * cp * np.cos(heading), step * cp * np.sin(heading), step * np.sin(e.pitch_rad),
-        ]), axis=0)
-        tr.heading, tr.pos, tr.last_ns = float(heading[-1]), xyz[-1].copy(), int(t[-1])
+        track = tr.reckoning.advance(t, e.speed_mps, e.yaw_rate_radps, e.pitch_rad)
+        xyz, heading = track.xyz_m, track.heading_rad
         pose = _decimate(t, tr, "next_pose_ns", POSE_RATE_HZ)
         if pose.size:
             tr.pose_t.append(t[pose])
@@ -528,9 +582,8 @@ class RerunSink:
         for i in path.tolist():
             tr.piece_xyz.append(xyz[i])
             tr.piece_grade.append(float(e.pitch_rad[i]))
-            tr.piece_force.append(float(e.motor_force_N[i]))
+            tr.piece_force.append(float(forces.motor_force_N[i]))
             tr.piece_t.append(int(t[i]))
-        self._t0_ns = block.t0_ns
         out += self._path_flush(force=False)
         return out
 
@@ -574,6 +627,54 @@ class RerunSink:
             if force:
                 break
         return out
+
+
+@register_sink
+class ViewerSink(RerunSink):
+    """Output ``viewer``: target ``spawn`` / ``spawn:PORT`` (a local viewer) or a viewer URL."""
+
+    name = "viewer"
+
+    @classmethod
+    def open(cls, target: str, options: SinkOptions) -> ViewerSink:
+        return cls(viewer=parse_viewer_target(target), live=options.live, say=options.say,
+                   estimators=options.estimators)
+
+
+register_sink(RerunSink)
+
+
+def parse_viewer_target(target: str) -> ViewerTarget:
+    """``spawn``, ``spawn:PORT`` or a viewer URL (``rerun+http://host:port/proxy``)."""
+    if target == "spawn" or target.startswith("spawn:"):
+        port_text = target.partition(":")[2] or str(DEFAULT_VIEWER_PORT)
+        if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+            raise UsageError(f"viewer port {port_text!r} must be a number from 1 to 65535")
+        return ViewerTarget(spawn=True, port=int(port_text))
+    return ViewerTarget(url=check_viewer_url(target))
+
+
+def check_viewer_url(url: str) -> str:
+    """A viewer URL the SDK can use, or a UsageError that says what is wrong with it."""
+    parsed = urlparse(url)
+    if parsed.scheme not in ("rerun+http", "rerun+https", "rerun", "http", "https"):
+        raise UsageError(f"--connect {url!r} is not a viewer URL; write it like "
+                         f"{viewer_url(DEFAULT_VIEWER_PORT)}")
+    try:
+        port = parsed.port
+    except ValueError:
+        raise UsageError(f"--connect {url!r}: the port must be a number from 1 to 65535") from None
+    if not parsed.hostname:
+        raise UsageError(f"--connect {url!r} names no host; write it like "
+                         f"{viewer_url(DEFAULT_VIEWER_PORT)}")
+    if port is None or port == 0:
+        raise UsageError(f"--connect {url!r} names no port; write it like "
+                         f"{viewer_url(DEFAULT_VIEWER_PORT)}")
+    return url
+
+
+def _lines(entity: str, names: list[str], colors: list[tuple[int, int, int]]) -> Command:
+    return ("static", entity, None, rr.SeriesLines(names=names, colors=colors))
 
 
 def _batch(entity: str, times: dict[str, np.ndarray], archetype: type,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import gzip
+import json
 import os
 import re
 import socket
@@ -53,8 +54,8 @@ def replayed(tmp_path_factory):
 
 def test_replay_writes_every_entity_of_the_blueprint(replayed):
     rrd, _ = replayed
-    expected = {bp.ATTITUDE_SHADOW, bp.ATTITUDE_FIRMWARE, bp.YAW_RATE, bp.MOTION_SHADOW,
-                bp.MOTION_FIRMWARE, bp.ASSIST, bp.IMU_ACCEL,
+    expected = {bp.attitude("paper"), bp.ATTITUDE_FIRMWARE, bp.yaw_rate("paper"), bp.motion("paper"),
+                bp.MOTION_FIRMWARE, bp.assist("paper"), bp.IMU_ACCEL,
                 bp.IMU_GYRO, bp.LINK_RATE, bp.LINK_ERRORS, bp.LOG_FIRMWARE, bp.BIKE,
                 bp.BIKE_SHAPE, bp.MAP_BIKE}
     assert expected <= rrd.entities
@@ -67,17 +68,19 @@ def test_rrd_rows_and_values_match_the_csv(replayed):
     rrd, table = replayed
     n = len(table["t_s"])
     assert n > 1000
-    t_att, att = rrd.scalars(bp.ATTITUDE_SHADOW)
+    t_att, att = rrd.scalars(bp.attitude("paper"))
     assert len(t_att) == n
     np.testing.assert_allclose(t_att * 1e-9, table["t_s"], atol=1e-9)
     # the CSV keeps 6 decimals
     np.testing.assert_allclose(att[:, 0], table["roll_deg"], rtol=0, atol=5.1e-7)
     np.testing.assert_allclose(att[:, 1], table["pitch_deg"], rtol=0, atol=5.1e-7)
     checks = {
-        bp.YAW_RATE: ["yaw_rate_dps"],
-        bp.MOTION_SHADOW: ["accel_mps2", "speed_mps", "wheel_speed_mps"],
-        bp.ASSIST: ["motor_force_N", "mass_comp_N", "gravity_comp_N", "friction_comp_N",
-                    "fw_motor_force_N", "force_diff_N"],
+        bp.yaw_rate("paper"): ["yaw_rate_dps"],
+        bp.motion("paper"): ["accel_mps2", "speed_mps"],
+        bp.MOTION_WHEEL: ["wheel_speed_mps"],
+        bp.assist("paper"): ["motor_force_N", "mass_comp_N", "gravity_comp_N", "friction_comp_N",
+                             "force_diff_N"],
+        bp.ASSIST_FIRMWARE: ["fw_motor_force_N"],
         bp.IMU_ACCEL: ["accel_fwd_mps2", "accel_left_mps2", "accel_up_mps2"],
         bp.IMU_GYRO: ["gyro_fwd_dps", "gyro_left_dps", "gyro_up_dps"],
     }
@@ -121,7 +124,7 @@ def test_faulty_capture_shows_its_losses_and_reboot(tmp_path):
     _, errors = rrd.scalars(bp.LINK_ERRORS)
     assert errors[:, 0].sum() == summary.lost_frames  # every lost frame lands in a second
     assert errors[:, 1].sum() <= summary.bad_frames
-    t, _ = rrd.scalars(bp.ATTITUDE_SHADOW)
+    t, _ = rrd.scalars(bp.attitude("paper"))
     assert np.all(np.diff(t) > 0)
     assert sum("firmware reboot" in text for text in rrd.texts(bp.LOG_LINK)) == 1
 
@@ -136,7 +139,7 @@ def test_unreachable_viewer_is_reported_once_and_the_file_is_complete(tmp_path):
                      say=said.append)
     summary = run_pipeline(ReplaySource(PAPER), config=Config(), sinks=[sink])
     assert len(said) == 1 and "no Rerun viewer" in said[0]
-    assert Rrd(tmp_path / "x.rrd").rows(bp.ATTITUDE_SHADOW) == summary.samples
+    assert Rrd(tmp_path / "x.rrd").rows(bp.attitude("paper")) == summary.samples
 
 
 def test_a_viewer_that_hangs_does_not_stall_the_replay(tmp_path):
@@ -171,16 +174,16 @@ def test_a_viewer_that_hangs_does_not_stall_the_replay(tmp_path):
         server.close()
         for c in conns:
             c.close()
-    assert Rrd(tmp_path / "y.rrd").rows(bp.ATTITUDE_SHADOW) == summary.samples
+    assert Rrd(tmp_path / "y.rrd").rows(bp.attitude("paper")) == summary.samples
     assert len(said) <= 2  # at most: "not keeping up" and "did not receive everything"
 
 
 def test_paced_replay_runs_through_the_same_path(tmp_path):
     table = tmp_path / "paced.csv"
-    code = run_replay(PAPER, config=Config(), speed=50.0, csv=table, say=lambda s: None)
-    assert code == 0
+    summary = run_replay(PAPER, config=Config(), speed=50.0, outputs=[("csv", str(table))])
+    assert summary.ok and summary.outputs == [table]
     fast = tmp_path / "fast.csv"
-    run_replay(PAPER, config=Config(), speed=None, csv=fast, say=lambda s: None)
+    run_replay(PAPER, config=Config(), speed=None, outputs=[("csv", str(fast))])
     assert table.read_text() == fast.read_text()
 
 
@@ -189,7 +192,13 @@ def test_evaluate_the_shipped_ride():
                            str(PAPER.with_name("paper.truth.csv.gz")), "--json"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.count("{") >= 1 and proc.stdout.strip().startswith("{")
+    result = json.loads(proc.stdout)  # exactly one JSON object
+    paper = result["estimators"]["paper"]
+    assert result["observer"] == paper and result["scored"] > 10_000
+    # the paper observer on its own ride: sub-degree attitude, newtons of force error
+    assert 0 < paper["roll"]["rms"] < 1.0 and 0 < paper["pitch"]["rms"] < 0.5
+    assert 0 < paper["motor_force"]["rms"] < 20.0 and paper["motor_force"]["unit"] == "N"
+    assert result["firmware"]["roll"]["rms"] < 1.0
 
 
 # -- bad input -------------------------------------------------------------------------------
@@ -303,18 +312,18 @@ def test_live_from_a_simulated_pty_gets_every_sample(tmp_path):
     assert len(recordings) == 1
     summary = re.search(r"(\d+) samples", live.stdout)
     assert summary and int(summary.group(1)) == 6 * 200 + 1  # every sample of the ride
-    assert "0 lost frames, 0 bad frames" in live.stdout
+    assert "0 frames lost on the link, 0 bad frames" in live.stdout
     from firmware_bridge.summary import inspect_path
 
     recorded = inspect_path(recordings[0])
     assert recorded.counters["sensor"] == 6 * 200 + 1 and recorded.counters["lost_frames"] == 0
     rrd_data = Rrd(rrd)
     assert bp.HOST_TIME in rrd_data.timelines()
-    t_live, att_live = rrd_data.scalars(bp.ATTITUDE_SHADOW)
+    t_live, att_live = rrd_data.scalars(bp.attitude("paper"))
     # replaying the recording gives the same samples and the same estimates
     again = tmp_path / "again.rrd"
     assert main(["replay", str(recordings[0]), "--fast", "--no-viewer", "--save", str(again)]) == 0
-    t_rep, att_rep = Rrd(again).scalars(bp.ATTITUDE_SHADOW)
+    t_rep, att_rep = Rrd(again).scalars(bp.attitude("paper"))
     np.testing.assert_array_equal(t_live, t_rep)
     np.testing.assert_allclose(att_live, att_rep, atol=1e-9)
 
@@ -343,12 +352,37 @@ def test_inspect_json_has_the_documented_keys():
     assert table.returncode == 0 and "lost frames" in table.stdout and "reboots" in table.stdout
 
 
-def test_ports_lists_without_a_bike(tmp_path):
-    proc = run_cli("ports")
-    assert proc.returncode == 0, proc.stderr
-    proc = run_cli("live", "--port", "auto", "--no-viewer", "--no-record", "--duration", "1")
-    assert proc.returncode == 2
-    assert "--port" in one_line_error(proc)
+def _listing(monkeypatch, *devices):
+    """What the OS lists, whatever is plugged into this machine (there is no USB bike here)."""
+    from types import SimpleNamespace
+
+    from serial.tools import list_ports
+
+    fakes = [SimpleNamespace(device=d, vid=v, pid=p, description=desc, serial_number=None,
+                             manufacturer=None, location=None) for d, v, p, desc in devices]
+    monkeypatch.setattr(list_ports, "comports", lambda: fakes)
+
+
+def test_ports_and_auto_without_a_bike(monkeypatch, capsys):
+    _listing(monkeypatch, ("/dev/ttyS0", None, None, "ttyS0"))
+    assert main(["ports"]) == 0
+    out = capsys.readouterr().out
+    assert "/dev/ttyS0" in out and "likely bike" not in out.split("/dev/ttyS0")[1].splitlines()[0]
+    assert main(["live", "--port", "auto", "--no-viewer", "--no-record", "--duration", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no likely bike" in err[0] and "--port" in err[0]
+
+
+def test_auto_picks_the_one_bike_and_names_it(monkeypatch, capsys):
+    _listing(monkeypatch, ("/dev/ttyS0", None, None, "ttyS0"),
+             ("/dev/ebike-test-missing", 0x10C4, 0xEA60, "CP2102 USB to UART Bridge Controller"))
+    assert main(["ports"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "ebike-test-missing" in x)
+    assert "CP210" in line
+    # auto resolves to the bike; it does not exist here, so opening it fails with its name
+    assert main(["live", "--port", "auto", "--no-viewer", "--no-record", "--duration", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "/dev/ebike-test-missing" in err[0]
 
 
 def test_a_viewer_that_dies_mid_ride_is_reported_once(tmp_path, monkeypatch):
@@ -379,7 +413,7 @@ def test_a_viewer_that_dies_mid_ride_is_reported_once(tmp_path, monkeypatch):
                      viewer=ViewerTarget(url=f"rerun+http://127.0.0.1:{port}/proxy"),
                      say=said.append)
     summary = run_pipeline(ReplaySource(PAPER), config=Config(), sinks=[sink], speed=30.0)
-    assert Rrd(tmp_path / "z.rrd").rows(bp.ATTITUDE_SHADOW) == summary.samples
+    assert Rrd(tmp_path / "z.rrd").rows(bp.attitude("paper")) == summary.samples
     assert len([s for s in said if "viewer" in s]) == 1, said
 
 

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from ebike_viz.sim import Simulation, simulate
-from firmware_bridge.framing import FrameCounters
+from firmware_bridge.decoders import Telemetry
+from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder, FrameCounters
 from firmware_bridge.samples import EstimateSamples, SensorSamples
-from firmware_bridge.stream import Telemetry, TelemetryStream
 
 
 @dataclass
 class Decoded:
-    stream: TelemetryStream
+    stream: EbikeV1Decoder
     samples: SensorSamples
     estimates: EstimateSamples
     parts: list[Telemetry]
@@ -28,7 +28,7 @@ class Decoded:
 
 def decode(data: bytes, *, mount: str = "+x,+y,+z", chunk: int = 4096) -> Decoded:
     """Feed ``data`` through the bridge in reads of ``chunk`` bytes, as a port would deliver it."""
-    stream = TelemetryStream(mount=mount)
+    stream = EbikeV1Decoder(mount=mount)
     parts = [stream.feed(data[i : i + chunk]) for i in range(0, len(data), chunk)]
     pending = stream.flush()
     return Decoded(stream, SensorSamples.concat([p.samples for p in parts]),

@@ -1,4 +1,4 @@
-"""Each fault on demand, through the bridge's TelemetryStream: the bridge must see and survive it."""
+"""Each fault on demand, through the bridge's EbikeV1Decoder: the bridge must see and survive it."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pytest
 
 from ebike_viz.sim import Simulation, SimulationError, parse_faults, simulate
 from ebike_viz.sim.faults import DISCONNECT_S, FaultSpec
+from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder
 from firmware_bridge.messages import MessageType
-from firmware_bridge.stream import TelemetryStream
 
 from .conftest import decode
 
@@ -81,10 +81,10 @@ def test_truncated_tail_is_one_pending_bad_frame() -> None:
     sim = simulate("paper", faults="truncate", **RIDE)
     stream = decode(sim.stream.data).stream
     # decode again without flushing to see the pending bytes
-    live = TelemetryStream()
+    live = EbikeV1Decoder()
     live.feed(sim.stream.data)
     assert live.counters.bad_frames == 0
-    pending = live.decoder.pending_bytes
+    pending = live.frames.pending_bytes
     assert pending > 0
     assert live.flush() == pending
     assert live.counters.bad_length == 1

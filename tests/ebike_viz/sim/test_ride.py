@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ebike_viz.assist import assist_command
+from ebike_viz.assist import assist_command, assist_for
 from ebike_viz.config import Config, load_config
+from ebike_viz.estimators.paper import PaperObserver
 from ebike_viz.frames import GRAVITY_MPS2
-from ebike_viz.observer import ShadowObserver
 from ebike_viz.sim import Simulation, compare_assist, simulate
 from ebike_viz.sim.scenario import scenario_from_toml
 from firmware_bridge.messages import Status
@@ -34,12 +34,13 @@ def test_stream_decodes_cleanly_into_every_sample(paper_off: Simulation) -> None
 
 
 def test_observer_assist_loop_is_exact_on_the_wire(paper_observer: Simulation) -> None:
-    """Each SENSOR frame's motor force is eq. (2) from the previous sample's estimate."""
+    """Protocol 1.1: each SENSOR frame's motor force is eq. (2) from that very sample's estimate
+    (at the wire's 0.1 N); the motor applies it until the next sample."""
     d = decode(paper_observer.stream.data)
     assert d.stream.device.sends_estimate
-    est = ShadowObserver(Config()).process(d.samples)
-    assert np.allclose(d.samples.fw_motor_force_N, applied_from_command(est.motor_force_N),
-                       rtol=0, atol=1e-9)
+    est = PaperObserver(Config()).process(d.samples)
+    command = assist_for(est, d.samples.wheel_speed_mps, Config()).motor_force_N
+    assert np.allclose(d.samples.fw_motor_force_N, np.rint(command * 10) / 10, rtol=0, atol=1e-9)
     assert np.count_nonzero(d.samples.fw_motor_force_N) > len(d.samples) // 2
     # ESTIMATE frames: same t_us as their SENSOR sample, values as the host observer's
     assert np.array_equal(d.estimates.time_ns, d.samples.time_ns)
@@ -84,7 +85,7 @@ def test_standstill_reads_gravity_and_a_stale_wheel() -> None:
     sim = simulate("standstill", duration_s=5, seed=1, assist_mode="off")
     d = decode(sim.stream.data)
     s = d.samples
-    assert np.all(s.speed_mps == 0)
+    assert np.all(s.wheel_speed_mps == 0)
     assert np.all((s.status & Status.SPEED_STALE) != 0)
     mean = s.accel_mps2.mean(axis=0)
     assert mean == pytest.approx([0, 0, GRAVITY_MPS2], abs=0.1)  # only bias and noise
@@ -97,12 +98,12 @@ def test_wheel_speed_from_encoder_edges(paper_off: Simulation) -> None:
     true_v = paper_off.ride.ride.speed_mps
     fast = true_v > 3.0
     # one edge period behind, so within a few percent while accelerating
-    assert np.allclose(d.samples.speed_mps[fast], true_v[fast], rtol=0.04)
+    assert np.allclose(d.samples.wheel_speed_mps[fast], true_v[fast], rtol=0.04)
     step = 2.1 / 48
     slow = (true_v > 0) & (true_v < 0.5 * step / 0.5)  # under half the slowest measurable speed
-    assert np.all(d.samples.speed_mps[slow] == 0)
+    assert np.all(d.samples.wheel_speed_mps[slow] == 0)
     # the reading only changes when an edge arrives: it holds between edges
-    assert np.count_nonzero(np.diff(d.samples.speed_mps[fast])) < 0.9 * np.count_nonzero(fast)
+    assert np.count_nonzero(np.diff(d.samples.wheel_speed_mps[fast])) < 0.9 * np.count_nonzero(fast)
     assert d.samples.wheel_ticks[-1] == int(paper_off.ride.ride.distance_m[-1] / step) % 65536
 
 
