@@ -32,7 +32,7 @@ def main() -> None:
         args = dict(ride)
         out = HERE / args.pop("out")
         truth = HERE / f"{name}.truth.csv.gz"
-        run_simulate(args.pop("scenario"), out=out, truth=truth, **args)
+        run_simulate(args.pop("scenario"), out=out, truth=truth, force=True, **args)
 
 
 if __name__ == "__main__":
