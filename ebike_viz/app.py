@@ -114,7 +114,8 @@ def run_live(
     stop = stop or threading.Event()
     check_outputs(outputs)
     make_estimators(list(estimators), config)
-    make_decoder(protocol)  # an unknown protocol fails before the port opens
+    # the session enables the decoder's write path; a read-only protocol (v1) has none
+    decoder = make_decoder(protocol, mount=config.imu_mount, poll=True)
     sim = None
     source = None
     sinks: list[Sink] = []
@@ -128,7 +129,8 @@ def run_live(
             raise UsageError("give --port PORT (or --simulate SCENARIO)")
         folder = (record_dir or default_record_dir()) if record else None
         source = LiveSource(port, baud=baud, record_dir=folder, config=config, protocol=protocol,
-                            extra_metadata={"simulated_scenario": simulate} if simulate else None)
+                            extra_metadata={"simulated_scenario": simulate} if simulate else None,
+                            poller=decoder.poller())
         sinks = _open(outputs, SinkOptions(live=True, say=say, estimators=tuple(estimators),
                                            protocol=protocol))
         rec_text = (f", recording to {source.recording_path}" if source.recording_path
@@ -154,7 +156,8 @@ def run_live(
 
         state = {"said_recording": False}
         summary = run_pipeline(source, config=config, sinks=sinks, estimators=estimators,
-                               duration_s=duration_s, stop=stop, on_block=on_block)
+                               duration_s=duration_s, stop=stop, on_block=on_block,
+                               decoder=decoder)
     except BaseException:
         for sink in sinks:
             sink.abort()

@@ -47,6 +47,9 @@ def _config_options() -> argparse.ArgumentParser:
                    help="distance from the IMU to the rear axle, ℓ (m)")
     g.add_argument("--assist-ratio", type=float, metavar="ETA",
                    help="mass-compensation ratio η (must stay below bike mass / total mass)")
+    g.add_argument("--plugin", action="append", default=[], metavar="FILE.py|MODULE",
+                   help="load a Python file or module first: the estimators, outputs and "
+                        "decoders it registers become available (docs/extending.md); repeatable")
     g.add_argument("-v", "--verbose", action="store_true", help="log diagnostics to stderr")
     return p
 
@@ -368,6 +371,32 @@ COMMANDS = {
 }
 
 
+def load_plugins(specs: Sequence[str]) -> None:
+    """Import each plugin (a ``.py`` file or a module name) so that its registrations apply."""
+    import importlib
+    import importlib.util
+
+    for spec in specs:
+        try:
+            if spec.endswith(".py"):
+                path = Path(spec)
+                if not path.is_file():
+                    raise UsageError(f"--plugin {spec}: no such file")
+                module_spec = importlib.util.spec_from_file_location(
+                    f"ebike_viz_plugin_{path.stem}", path)
+                assert module_spec is not None and module_spec.loader is not None
+                module = importlib.util.module_from_spec(module_spec)
+                sys.modules[module_spec.name] = module
+                module_spec.loader.exec_module(module)
+            else:
+                importlib.import_module(spec)
+        except UsageError:
+            raise
+        except Exception as exc:  # a plugin's own error: one line, not our traceback
+            raise UsageError(f"--plugin {spec} failed to load: {type(exc).__name__}: {exc}"
+                             ) from None
+
+
 #: Commands that end cleanly on the first Ctrl-C (they take the stop event).
 _STOPPABLE = {"live", "replay"}
 
@@ -381,6 +410,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             previous = install_stop_handler(stop)
         logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                             format="ebike-viz: %(levelname)s %(name)s: %(message)s")
+        load_plugins(args.plugin)
         config = config_from_args(args)
         return COMMANDS[args.command](args, config, stop)
     except (EbikeVizError, BridgeError) as exc:

@@ -27,6 +27,7 @@ from firmware_bridge.decoders import DEFAULT_PROTOCOL
 from firmware_bridge.errors import PortError
 
 if TYPE_CHECKING:
+    from firmware_bridge.decoders import Poller
     from firmware_bridge.transport import LinkEvent
 
 #: Metadata key of a recording that names the protocol of its bytes.
@@ -137,6 +138,7 @@ class LiveSource:
         cadence_s: float = LIVE_CADENCE_S,
         extra_metadata: dict[str, str] | None = None,
         protocol: str = DEFAULT_PROTOCOL,
+        poller: Poller | None = None,
     ) -> None:
         from firmware_bridge.ports import resolve_port
         from firmware_bridge.transport import LiveLink
@@ -162,7 +164,7 @@ class LiveSource:
             }
             self.recorder = rec.create_recording(record_dir, metadata=metadata)
         self.recording_path = self.recorder.path if self.recorder else None
-        self.link = LiveLink(self.port, recorder=self.recorder, baudrate=baud)
+        self.link = LiveLink(self.port, recorder=self.recorder, baudrate=baud, poller=poller)
         self._stop = threading.Event()
         try:
             self.link.start()

@@ -50,6 +50,7 @@ from serial.urlhandler import protocol_socket
 
 from firmware_bridge import ports as port_list
 from firmware_bridge.chunks import DEFAULT_BAUDRATE, RawChunk
+from firmware_bridge.decoders import Poller
 from firmware_bridge.errors import PortError
 
 try:  # POSIX; on Windows sockets fall back to MSG_PEEK (see bytes_waiting)
@@ -304,9 +305,13 @@ class SerialReader:
         backoff: Backoff = DEFAULT_BACKOFF,
         read_timeout_s: float = READ_TIMEOUT_S,
         batch_s: float = BATCH_S,
+        poller: Poller | None = None,
     ) -> None:
         self.url = url
         self.baudrate = baudrate
+        #: The write path of a protocol that polls its device (None: read-only, never writes).
+        self.poller = poller
+        self.bytes_written = 0
         self.backoff = backoff
         self.read_timeout_s = read_timeout_s
         self.batch_s = batch_s
@@ -395,6 +400,8 @@ class SerialReader:
                 data, error = read_some(port, batch_s=self.batch_s)
                 if data:
                     self._deliver(data)
+                if self.poller is not None and error is None:
+                    error = self._poll(port, data)
                 if error is not None:
                     if not self._stop.is_set():
                         self._link_down(error)
@@ -406,6 +413,21 @@ class SerialReader:
             close_quietly(self._port)
             self._emit(LinkEventKind.CLOSE)
             self.thread_cpu_s = time.thread_time()
+
+    def _poll(self, port: serial.SerialBase, data: bytes) -> BaseException | None:
+        """Hand the read to the poller and send what it asks for (polling protocols only)."""
+        assert self.poller is not None
+        now = time.monotonic_ns()
+        try:
+            if data:
+                self.poller.on_read(data, now)
+            request = self.poller.requests(now)
+            if request:
+                port.write(request)
+                self.bytes_written += len(request)
+        except (serial.SerialException, OSError) as exc:
+            return exc
+        return None
 
     def _deliver(self, data: bytes) -> None:
         chunk = RawChunk(time.monotonic_ns(), time.time_ns(), data)
@@ -596,6 +618,7 @@ class LiveLink:
         backoff: Backoff = DEFAULT_BACKOFF,
         read_timeout_s: float = READ_TIMEOUT_S,
         batch_s: float = BATCH_S,
+        poller: Poller | None = None,
     ) -> None:
         self.recorder = recorder
         self.queue = ChunkQueue(max_bytes=queue_max_bytes)
@@ -609,6 +632,7 @@ class LiveLink:
             backoff=backoff,
             read_timeout_s=read_timeout_s,
             batch_s=batch_s,
+            poller=poller,
         )
 
     def start(self) -> None:

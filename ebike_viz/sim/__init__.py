@@ -24,37 +24,30 @@ Layers (each module is pure numpy/scipy except :mod:`outputs` and :mod:`command`
 
 from __future__ import annotations
 
-from ebike_viz.errors import ScenarioError, SimulationError
-from ebike_viz.sim.command import (
-    Simulation,
-    compare_assist,
-    run_simulate,
-    simulate,
-    truth_path_for,
-)
-from ebike_viz.sim.faults import FaultReport, FaultSpec, parse_faults
-from ebike_viz.sim.ride import ASSIST_MODES, SimulatedRide, simulate_ride
-from ebike_viz.sim.scenario import Scenario, builtin_names, load_scenario
-from ebike_viz.sim.truth import Truth, read_truth_csv, write_truth_csv
+import importlib
+from typing import Any
 
-__all__ = [
-    "ASSIST_MODES",
-    "FaultReport",
-    "FaultSpec",
-    "Scenario",
-    "ScenarioError",
-    "SimulatedRide",
-    "Simulation",
-    "SimulationError",
-    "Truth",
-    "builtin_names",
-    "compare_assist",
-    "load_scenario",
-    "parse_faults",
-    "read_truth_csv",
-    "run_simulate",
-    "simulate",
-    "simulate_ride",
-    "truth_path_for",
-    "write_truth_csv",
-]
+from ebike_viz.errors import ScenarioError, SimulationError
+
+#: Public names → their module.  Imported on first use: ``import ebike_viz.sim.truth`` (a
+#: replay's evaluate) must not load the live outputs, which need POSIX-only modules.
+_LAZY = {
+    "Simulation": "command", "compare_assist": "command", "run_simulate": "command",
+    "simulate": "command", "truth_path_for": "command",
+    "FaultReport": "faults", "FaultSpec": "faults", "parse_faults": "faults",
+    "ASSIST_MODES": "ride", "SimulatedRide": "ride", "simulate_ride": "ride",
+    "Scenario": "scenario", "builtin_names": "scenario", "load_scenario": "scenario",
+    "Truth": "truth", "read_truth_csv": "truth", "write_truth_csv": "truth",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'ebike_viz.sim' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"ebike_viz.sim.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+__all__ = ["ScenarioError", "SimulationError", *sorted(_LAZY)]

@@ -19,14 +19,12 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import fcntl
 import logging
 import os
 import select
 import socket
 import threading
 import time
-import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -145,6 +143,10 @@ class _Pacer:
         return self.offset >= len(self.data)
 
 
+#: Wait this long after a reader appears before the ride starts (its open() flushes input).
+READER_SETTLE_S = 0.25
+
+
 def _run_paced(
     stream: WireStream,
     send: Callable[[bytes], int],
@@ -159,12 +161,16 @@ def _run_paced(
 ) -> LiveStats:
     stats = LiveStats()
     pacer = _Pacer(stream)
-    while has_reader is not None and not has_reader():  # the ride starts with its first reader
-        if stop is not None and stop.is_set():
-            return stats
-        if poll is not None:
-            poll()
-        time.sleep(block_s)
+    if has_reader is not None:
+        while not has_reader():  # the ride starts with its first reader
+            if stop is not None and stop.is_set():
+                return stats
+            if poll is not None:
+                poll()
+            time.sleep(block_s)
+        # pyserial flushes its input right after opening a port (tcflush): bytes written
+        # before it are lost, the boot HELLO first.  Give the reader time to finish opening.
+        time.sleep(READER_SETTLE_S)
     start = time.monotonic()
     first = float(stream.time_s[0]) if len(stream) else 0.0
     start -= max(first, 0.0)  # boot frames go out at once
@@ -237,6 +243,9 @@ class _Pty:
         self.open()
 
     def open(self) -> None:
+        import fcntl  # POSIX only, like pseudo-terminals: files and TCP need neither
+        import tty
+
         deadline = time.monotonic() + 2.0
         while self.path and os.path.exists(self.path) and time.monotonic() < deadline:
             time.sleep(0.01)  # wait for the reader to let go, so the same path comes back

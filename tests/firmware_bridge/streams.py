@@ -21,7 +21,8 @@ names = st.text(st.characters(codec="utf-8", exclude_characters="\0"), max_size=
     lambda s: len(s.encode()) <= 16
 )
 hellos = st.builds(
-    m.Hello, u16, u32, u16, st.integers(50, 1000), u16, u16, st.integers(0, 255), names
+    m.Hello, u16, u32, u16, st.integers(50, 1000), u16, u16, st.integers(0, 255), names,
+    st.one_of(st.none(), u32),  # None: a v1.0 HELLO without the boot id
 )
 logs = st.builds(
     m.Log, u16, u32, st.integers(0, 3),
