@@ -6,6 +6,7 @@ reckoning and per-frame host times."""
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import json
 import os
 import select
@@ -334,7 +335,7 @@ def test_each_frame_gets_the_host_time_of_the_read_that_ended_it():
               for k in range(6)]
     stream = b"".join(frames)
     cut = [0, 10, 40, 100, 101, len(stream)]  # reads that split frames anywhere
-    chunks = [stream[a:b] for a, b in zip(cut[:-1], cut[1:], strict=True)]
+    chunks = [stream[a:b] for a, b in itertools.pairwise(cut)]
     host = [111, 222, 333, 444, 555]
     samples = EbikeV1Decoder().feed_chunks(chunks, host).samples
     ends = np.cumsum([len(f) for f in frames])  # offset just past each delimiter
