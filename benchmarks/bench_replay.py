@@ -35,7 +35,7 @@ sys.exit(code)
 """
 
 
-def stages(capture: Path, tmp: Path) -> list[tuple[str, float]]:
+def stages(capture: Path, tmp: Path, estimators: list[str]) -> list[tuple[str, float]]:
     from ebike_viz.config import Config
     from ebike_viz.pipeline import run_pipeline
     from ebike_viz.sinks.csv_sink import CsvSink
@@ -51,13 +51,14 @@ def stages(capture: Path, tmp: Path) -> list[tuple[str, float]]:
         stream.feed_chunks(block.data(), block.host_mono_ns())
     out.append(("read + decode to SI", time.perf_counter() - t0))
     runs = [
-        ("+ observer and assist", lambda: []),
+        (f"+ {'+'.join(estimators)} and assist", lambda: []),
         ("+ CSV", lambda: [CsvSink(tmp / "stage.csv")]),
         ("+ Rerun .rrd", lambda: [CsvSink(tmp / "stage.csv"), RerunSink(save=tmp / "stage.rrd")]),
     ]
     for label, sinks in runs:
         t0 = time.perf_counter()
-        run_pipeline(ReplaySource(capture), config=Config(), sinks=sinks())
+        outs = sinks()
+        run_pipeline(ReplaySource(capture), config=Config(), sinks=outs, estimators=estimators)
         out.append((label, time.perf_counter() - t0))
     return out
 
@@ -66,6 +67,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--rate", type=int, default=200)
+    ap.add_argument("--estimators", default="paper", help="as for replay (default paper)")
     args = ap.parse_args()
     from ebike_viz.sim import simulate
 
@@ -82,13 +84,14 @@ def main() -> None:
         del sim
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         cmd = ["replay", str(capture), "--fast", "--no-viewer", "--save", str(tmp / "x.rrd"),
-               "--csv", str(tmp / "x.csv")]
+               "--csv", str(tmp / "x.csv"), "--estimators", args.estimators]
         t0 = time.perf_counter()
         proc = subprocess.run([sys.executable, "-c", RUN, *cmd], capture_output=True, text=True,
                               env=env, check=True)
         total = time.perf_counter() - t0
         wall, peak = (float(x) for x in proc.stderr.split("BENCH ")[1].split())
-        print(f"ebike-viz {' '.join([*cmd[:1], 'CAPTURE', *cmd[2:5]])} X.rrd --csv X.csv")
+        print(f"ebike-viz {' '.join([*cmd[:1], 'CAPTURE', *cmd[2:5]])} X.rrd --csv X.csv "
+              f"--estimators {args.estimators}")
         print(f"  command: {wall:.2f} s ({ride_s / wall:.0f}x real time), "
               f"process with start-up {total:.2f} s ({ride_s / total:.0f}x), "
               f"peak memory {peak:.0f} MB")
@@ -96,7 +99,7 @@ def main() -> None:
               f".csv {(tmp / 'x.csv').stat().st_size / 1e6:.0f} MB")
         print("stages, cumulative (in process):")
         previous = 0.0
-        for label, seconds in stages(capture, tmp):
+        for label, seconds in stages(capture, tmp, args.estimators.split(",")):
             print(f"  {label:<24} {seconds:6.2f} s  (+{seconds - previous:.2f} s)")
             previous = seconds
 
