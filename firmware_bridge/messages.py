@@ -324,8 +324,8 @@ def sensor_messages(records: np.ndarray) -> list[Sensor]:
     """``SENSOR_DTYPE`` records as :class:`Sensor` messages."""
     return [
         Sensor(
-            int(r["seq"]), int(r["t_us"]), tuple(int(v) for v in r["acc"]),
-            tuple(int(v) for v in r["gyr"]), int(r["wheel_speed"]), int(r["wheel_ticks"]),
+            int(r["seq"]), int(r["t_us"]), _triple(r["acc"]), _triple(r["gyr"]),
+            int(r["wheel_speed"]), int(r["wheel_ticks"]),
             int(r["motor_force"]), AccelRange(accel_code(int(r["ranges"]))),
             GyroRange(gyro_code(int(r["ranges"]))), int(r["status"]),
         )
@@ -337,8 +337,13 @@ def estimate_messages(records: np.ndarray) -> list[Estimate]:
     """``ESTIMATE_DTYPE`` records as :class:`Estimate` messages."""
     return [
         Estimate(
-            int(r["seq"]), int(r["t_us"]), tuple(int(v) for v in r["g_s"]), int(r["a_lpf"]),
+            int(r["seq"]), int(r["t_us"]), _triple(r["g_s"]), int(r["a_lpf"]),
             int(r["v"]), int(r["accel"]), int(r["roll"]), int(r["pitch"]),
         )
         for r in records
     ]
+
+
+def _triple(values: np.ndarray) -> tuple[int, int, int]:
+    a, b, c = (int(v) for v in values)
+    return a, b, c

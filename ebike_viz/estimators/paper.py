@@ -212,11 +212,11 @@ class PaperObserver:
         if n <= _BLOCK_SAMPLES:
             return self._process(t, accel, gyro, speed, segment)
         # Internal blocks keep the working set in cache; results stream into one output.
-        out = None
+        out: dict[str, np.ndarray] = {}
         for i in range(0, n, _BLOCK_SAMPLES):
             sl = slice(i, i + _BLOCK_SAMPLES)
             part = self._process(t[sl], accel[sl], gyro[sl], speed[sl], segment[sl])
-            if out is None:
+            if not out:
                 out = {f.name: np.empty((n, *getattr(part, f.name).shape[1:]),
                                         getattr(part, f.name).dtype) for f in fields(Estimates)}
             for name, array in out.items():
@@ -256,6 +256,7 @@ class PaperObserver:
             if lo < hi:
                 sl = slice(lo, hi)
                 self._run(m1[sl], m2[sl], m3[sl], omega[sl], speed[sl], step_ns[sl], state[sl])
+                assert self._held is not None  # set at the restart that began this run
                 self._held.time_ns = int(t[hi - 1])
                 self._held.segment = int(segment[hi - 1])
 
@@ -307,6 +308,7 @@ class PaperObserver:
         """Advance the held state over samples that each follow a previous one."""
         g = self.gains
         held = self._held
+        assert held is not None  # a run always follows the restart that set the state
         w1, w2, w3 = omega[:, 0], omega[:, 1], omega[:, 2]
         # z block input w = [ω2·m1 − ω1·m2, m3, v]; modal drives β = vi·Gb·w
         w_rot = w2 * m1 - w1 * m2
@@ -351,8 +353,8 @@ class _StepCoefficients:
     pre-multiplied by V[1, j] (the a_lpf row of F's eigenvectors), for μ_j = μ_r, μ_c, μ̄_c.
     """
 
-    e_r: np.ndarray | float  # e^{μ_r h}
-    phi_r: np.ndarray | float  # (e^{μ_r h} − 1)/μ_r
+    e_r: np.ndarray | complex  # e^{μ_r h} (real)
+    phi_r: np.ndarray | complex  # (e^{μ_r h} − 1)/μ_r (real)
     e_c: np.ndarray | complex
     phi_c: np.ndarray | complex
     e_n: np.ndarray | complex  # e^{ν h}
@@ -402,6 +404,7 @@ def _recurrence(
             return out
         powers = a ** np.arange(1, n + 1)  # short runs: lfilter's call overhead dominates
         return powers * (start + np.cumsum(drive / powers))
+    assert isinstance(a, np.ndarray)
     out = np.empty(n, np.result_type(a, drive, start))
     elapsed = np.cumsum(step_ns) * 1e-9
     block = np.floor(elapsed * abs(rate) / _BLOCK_DECAY).astype(np.int64)

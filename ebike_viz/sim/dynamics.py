@@ -222,17 +222,23 @@ def integrate(
         crank_rate += crank_acc * h
     arrays = [np.frombuffer(c, np.float64) for c in cols]
     end = RideState(s, v, integral, lean, lean_rate, sway, sway_rate, crank, crank_rate)
-    return Longitudinal(*arrays, np.asarray(motor_N, float).copy(), end)
+    return _longitudinal([*arrays, np.asarray(motor_N, float).copy()], end)
 
 
 def concat(parts: list[Longitudinal]) -> Longitudinal:
     """Join consecutive windows of one ride."""
     names = [f for f in Longitudinal.__slots__ if f != "end"]
-    return Longitudinal(*(np.concatenate([getattr(p, f) for p in parts]) for f in names),
-                        parts[-1].end)
+    return _longitudinal([np.concatenate([getattr(p, f) for p in parts]) for f in names],
+                         parts[-1].end)
 
 
 def head(ride: Longitudinal, k: int) -> Longitudinal:
     """The first ``k`` samples of ``ride`` (its end state is the state entering sample ``k``)."""
     names = [f for f in Longitudinal.__slots__ if f != "end"]
-    return Longitudinal(*(getattr(ride, f)[:k] for f in names), ride.state_at(k))
+    return _longitudinal([getattr(ride, f)[:k] for f in names], ride.state_at(k))
+
+
+def _longitudinal(arrays: list[np.ndarray], end: RideState) -> Longitudinal:
+    """A :class:`Longitudinal` from its per-sample arrays, in field order, and its end state."""
+    names = [f for f in Longitudinal.__slots__ if f != "end"]
+    return Longitudinal(**dict(zip(names, arrays, strict=True)), end=end)

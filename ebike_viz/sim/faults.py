@@ -178,6 +178,7 @@ def apply_link_faults(
         stream = _garbage(stream, spec.garbage, rng, keep_first, report)
     if spec.disconnect and not live:
         at = spec.at("disconnect", duration_s)
+        assert at is not None  # the fault is on, so it has a time
         stream = _gap(stream, at, DISCONNECT_S, rng, report)
     if spec.flip:
         stream = _flip(stream, spec.flip, rng, keep_first, report)

@@ -299,6 +299,7 @@ class _Bench:
             elif mode == "observer":
                 kin, records = self.measure(lo, hi, ride)
                 chunk, sent = self.samples(lo, hi, records)
+                assert observer is not None
                 est = _spread(copy.deepcopy(observer).process(chunk), sent)
                 command = assist_for(est, _spread_array(chunk.wheel_speed_mps, sent),
                                      self.config).motor_force_N
@@ -310,7 +311,7 @@ class _Bench:
             if done:  # samples lo:lo+done used the force they command: final
                 parts.append((dynamics.head(ride, done), _head(kin, done), _head(records, done),
                               _head(est, done)))
-                if observer is not None:
+                if observer is not None and records is not None:
                     chunk, _ = self.samples(lo, lo + done, records[:done])
                     observer.process(chunk)
                 state = ride.state_at(done)
@@ -331,7 +332,7 @@ class _Bench:
                 chunk, sent = self.samples(0, n, records)
                 est = _spread(PaperObserver(self.config).process(chunk), sent)
         stamp_commands(records, np.concatenate(commands) if commands else np.zeros(n))
-        estimate = estimate_records(est, tl) if sends else None
+        estimate = estimate_records(est, tl) if sends and est is not None else None
         return ride, kin, records, estimate, passes
 
 

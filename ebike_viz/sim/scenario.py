@@ -215,7 +215,7 @@ def _knots(knots: Any, source: str) -> tuple[np.ndarray, np.ndarray]:
 def _route(segments: Any, source: str, repeat: bool) -> Route:
     if not isinstance(segments, list):
         raise ScenarioError(f"{source}: route must be an array of tables ([[route]])")
-    out = []
+    out: list[Any] = []
     for i, seg in enumerate(segments):
         where = f"{source}: route[{i}]"
         if not isinstance(seg, dict):

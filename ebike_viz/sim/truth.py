@@ -32,6 +32,7 @@ import gzip
 import io
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -133,7 +134,7 @@ def read_truth_csv(path: str | Path) -> Truth:
     return Truth(path, {name: table[:, i] for i, name in enumerate(header)})
 
 
-def _open(path: Path, mode: str) -> io.TextIOBase:
+def _open(path: Path, mode: str) -> IO[str]:
     """A text file, gzip-compressed when the name ends in ``.gz`` (closed by the caller)."""
     if path.suffix == ".gz":
         # mtime=0 in the header: the same ride gives the same bytes

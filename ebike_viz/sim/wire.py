@@ -153,7 +153,7 @@ def _segment_stream(ride: SimulatedRide, seg: int) -> WireStream:
     sensor_frames = frame_rows(sensor.view(np.uint8).reshape(n, SENSOR_DTYPE.itemsize))
     pieces_len = np.empty(total, np.int64)
     pieces_len[n_extra : n_extra + n] = sensor_frames.shape[1]
-    if sends_estimate:
+    if ride.estimate is not None:
         est = ride.estimate[idx].copy()
         est["seq"] = seq_est & 0xFFFF
         est_frames = frame_rows(est.view(np.uint8).reshape(n, ESTIMATE_DTYPE.itemsize))

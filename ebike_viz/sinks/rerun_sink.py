@@ -340,8 +340,9 @@ class RerunSink(Sink):
             url = viewer_url(viewer.port)
         else:
             url = viewer.url or viewer_url(viewer.port)
-            problem = _reachable(url)
-            if problem:
+            unreachable = _reachable(url)
+            if unreachable:
+                problem = unreachable
                 self._say(f"no Rerun viewer at {url} ({problem}); going on without it "
                           "(start one with `rerun`, or use --save FILE.rrd)")
                 return
@@ -616,7 +617,8 @@ class RerunSink(Sink):
             at = np.timedelta64(t_first - self._t0_ns, "ns")
             name = f"{tr.piece:05d}"
             out.append(("at", f"{bp.PATH_3D}/{name}", at, rr.LineStrips3D(
-                [xyz], colors=[_grade_color(float(np.mean(grade)))], radii=[PATH_3D_PT])))
+                [xyz], colors=[_grade_color(float(np.mean(grade)))], radii=np.array([PATH_3D_PT],
+                                                                           np.float32))))
             out.append(("at", f"{bp.MAP_PATH}/{name}", at, rr.Points2D(
                 _map_xy(xyz), colors=_force_colors(force_n),
                 radii=np.full(k, MAP_PATH_PT, np.float32))))

@@ -361,9 +361,9 @@ class FrameDecoder:
         for k in np.flatnonzero((mtype == _HELLO) & (size >= msgs.HELLO_V10_PAYLOAD)).tolist():
             g, r = int(group[k]), int(row[k])
             payload = pay_rows[g][r] if g >= 0 else np.frombuffer(singles[r][2], np.uint8)
-            full = msgs.PAYLOAD_SIZE[MessageType.HELLO]
-            hello_boot[k] = (int.from_bytes(payload[full - 4 : full].tobytes(), "little")
-                             if payload.size >= full else 0)
+            hello_size = msgs.PAYLOAD_SIZE[MessageType.HELLO]
+            hello_boot[k] = (int.from_bytes(payload[hello_size - 4 : hello_size].tobytes(),
+                                            "little") if payload.size >= hello_size else 0)
         ticks = self._clock.unwrap(t_us, seq, hello_boot=hello_boot)
         c.reboots = self._clock.reboots
         c.clock_wraps = self._clock.wraps
@@ -428,6 +428,7 @@ class FrameDecoder:
             g, r = int(group[k]), int(row[k])
             payload = pay_rows[g][r].tobytes() if g >= 0 else singles[r][2]
             message = msgs.decode(payload)
+            assert isinstance(message, msgs.Hello | msgs.Log)
             if isinstance(message, msgs.Hello):
                 c.hello += 1
             else:

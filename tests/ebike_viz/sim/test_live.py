@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ebike_viz.sim import Simulation, SimulationError, run_simulate, simulate
-from ebike_viz.sim.outputs import serve_pty, serve_tcp
+from ebike_viz.sim.outputs import READER_SETTLE_S, serve_pty, serve_tcp
 from firmware_bridge.transport import Backoff, LinkEvent, RawChunk, SerialReader
 
 from .conftest import decode
@@ -120,7 +120,7 @@ def test_run_simulate_tcp_prints_where_to_connect() -> None:
     chunks: list[RawChunk] = []
     reader = SerialReader(url, on_chunk=chunks.append)
     reader.start()
-    time.sleep(0.4)
+    time.sleep(0.4 + READER_SETTLE_S)  # the ride starts once the reader has finished opening
     reader.stop()
     stop.set()
     thread.join(timeout=5)
