@@ -75,10 +75,19 @@ class ObserverConfig:
 
 @dataclass(frozen=True, slots=True)
 class ImprovedConfig:
-    """The improved estimator (docs/estimators.md; ../shared/estimator.md's design)."""
+    """The improved estimator, ``ebike_viz.estimators.improved`` (docs/estimators.md).
+
+    Times in s, rates in rad/s, angles of the mount in degrees, the gyro bias in
+    rad/s along the bike's forward, left and up axes.  ``mount_calibration``:
+    ``"auto"`` levels the mount from the first standstill (the bike assumed
+    level there); ``"given"`` uses ``mount_roll_deg`` / ``mount_pitch_deg`` /
+    ``mount_yaw_deg`` (how the IMU is turned on the bike) from the first
+    sample.  The gyro bias is re-estimated at every standstill either way; the
+    ``gyro_bias_*`` keys are where it starts.
+    """
 
     bias_time_constant_s: float = 0.5  # running gyro mean/spread for the stillness test
-    still_gyro_spread_radps: float = 0.02  # still: wheel stopped and gyro spread below this
+    still_gyro_spread_radps: float = 0.02  # still: wheel at 0 and gyro spread (RMS/axis) below
     still_block_s: float = 0.5  # still samples are averaged in blocks this long
     bias_min_weight: float = 0.025  # smallest weight of a new block in the bias update
     level_calibration_s: float = 2.0  # standstill averaged for the mount (level) calibration
@@ -88,12 +97,20 @@ class ImprovedConfig:
     rejection_scale_mps2: float = 1.0  # weight w = 1/(1 + (e/scale)²)
     stale_speed_window_s: float = 2.0  # after the wheel goes stale, clip v̂ this long
     stale_speed_clip_mps: float = 0.5
-    startup_fast_s: float = 3.0  # paper gains (radius 1) this long after a start
-    startup_blend_s: float = 3.0  # then blend to the slow gains over this long
+    startup_pole_radius_rad_s: float = 1.0  # both blocks' radius right after a (re)start
+    startup_fast_s: float = 3.0  # startup radius this long after a start
+    startup_blend_s: float = 3.0  # then blend to the slow radii over this long
     yaw_lowpass_hz: float = 3.0  # first-order low-pass of the yaw rate
-    accel_process_noise: float = 3.0  # Kalman q of the (v, a) filter
-    accel_meas_var: float = 1.0  # R of eq. (17) as a measurement
-    speed_meas_var: float = 1e-3  # R of the wheel speed
+    accel_process_noise: float = 3.0  # Kalman q of the (v, a) filter, m²/s⁵
+    accel_meas_var: float = 1.0  # R of eq. (17) as a measurement, (m/s²)²
+    speed_meas_var: float = 1e-3  # R of the wheel speed, (m/s)²
+    mount_calibration: str = "auto"  # "auto" (level at the first standstill) or "given"
+    mount_roll_deg: float = 0.0  # given mount: IMU turned about forward (+ right side down)
+    mount_pitch_deg: float = 0.0  # given mount: IMU turned nose up
+    mount_yaw_deg: float = 0.0  # given mount: IMU turned to the left
+    gyro_bias_forward_radps: float = 0.0  # starting gyro bias, bike frame
+    gyro_bias_left_radps: float = 0.0
+    gyro_bias_up_radps: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -261,7 +278,48 @@ def validate(config: Config) -> None:
         )
     if not 0 < o.max_gap_s <= 10:
         raise ConfigError(f"observer.max_gap_s must be in (0, 10] s, got {o.max_gap_s:g}")
+    _validate_improved(config.improved)
     try:
         Mount.parse(config.imu.mount)
     except MountError as exc:
         raise ConfigError(f"imu.mount: {exc}") from None
+
+
+#: [improved] key → (lowest, highest, lowest allowed itself); everything else there is free.
+_IMPROVED_BOUNDS = {
+    "bias_time_constant_s": (0.0, 60.0, False),
+    "still_gyro_spread_radps": (0.0, 1.0, False),
+    "still_block_s": (0.0, 60.0, False),
+    "bias_min_weight": (0.0, 1.0, False),
+    "level_calibration_s": (0.0, 600.0, False),
+    "roll_pitch_pole_radius_rad_s": (0.0, 100.0, False),
+    "speed_pole_radius_rad_s": (0.0, 100.0, False),
+    "rejection_time_constant_s": (0.0, 60.0, False),
+    "rejection_scale_mps2": (0.0, 1000.0, False),
+    "stale_speed_window_s": (0.0, 600.0, True),
+    "stale_speed_clip_mps": (0.0, 100.0, True),
+    "startup_pole_radius_rad_s": (0.0, 100.0, False),
+    "startup_fast_s": (0.0, 600.0, True),
+    "startup_blend_s": (0.0, 600.0, True),
+    "yaw_lowpass_hz": (0.0, 1000.0, False),
+    "accel_process_noise": (0.0, 1e6, False),
+    "accel_meas_var": (0.0, 1e6, False),
+    "speed_meas_var": (0.0, 1e6, False),
+    "mount_roll_deg": (-180.0, 180.0, True),
+    "mount_pitch_deg": (-90.0, 90.0, True),
+    "mount_yaw_deg": (-180.0, 180.0, True),
+    "gyro_bias_forward_radps": (-1.0, 1.0, True),
+    "gyro_bias_left_radps": (-1.0, 1.0, True),
+    "gyro_bias_up_radps": (-1.0, 1.0, True),
+}
+
+
+def _validate_improved(imp: ImprovedConfig) -> None:
+    for key, (lo, hi, closed) in _IMPROVED_BOUNDS.items():
+        value = getattr(imp, key)
+        if not ((lo <= value) if closed else (lo < value)) or value > hi:
+            bracket = "[" if closed else "("
+            raise ConfigError(f"improved.{key} must be in {bracket}{lo:g}, {hi:g}], got {value:g}")
+    if imp.mount_calibration not in ("auto", "given"):
+        raise ConfigError(
+            f'improved.mount_calibration must be "auto" or "given", not {imp.mount_calibration!r}')
