@@ -125,6 +125,7 @@ def make_estimators(names: Sequence[str], config: Config) -> list[Estimator]:
 
 
 def _load_builtins() -> None:
+    import ebike_viz.estimators.improved  # registers "improved" (numba loads on first use)
     import ebike_viz.estimators.paper  # noqa: F401  (registers "paper")
 
     for ep in importlib_metadata.entry_points(group=ENTRY_POINT_GROUP):

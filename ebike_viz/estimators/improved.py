@@ -1,0 +1,223 @@
+"""The improved estimator: the paper's observer made robust, on the same sensors.
+
+Same inputs as the paper's observer (6-axis IMU and wheel speed), causal and
+O(1) per sample; docs/estimators.md gives every step with the paper's
+equation numbers.  In short: the gyro bias is learnt at every standstill, the
+mount is levelled at the first standstill (or given), the centripetal term is
+complete, gravity is turned by the gyro and corrected slowly, accelerations
+are rejected on the pitch channel, a stale wheel speed is not taken for 0 at
+once, the start is fast, the yaw rate is low-passed, and a 2-state Kalman
+filter gives the longitudinal acceleration.
+
+The calibration (gyro bias and mount rotation) survives restarts (reboots,
+long gaps, time going back); the filter restarts.  :attr:`ImprovedEstimator.calibration`
+reports it; pass one back as ``calibration=`` (or set the ``[improved]``
+``mount_*`` / ``gyro_bias_*`` keys) to use a stored calibration from the
+first sample.
+
+Pure numerical code: numpy and numba.  numba is imported when the first
+estimator is built, not when this module is (the registry imports it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ebike_viz.config import Config
+from ebike_viz.estimators.base import Estimates, SampleChunk, register_estimator, restart_mask
+from ebike_viz.frames import world_from_bike
+from firmware_bridge.columns import column
+from firmware_bridge.messages import Status
+
+CALIBRATION_STATES = ("calibrating", "calibrated", "given")
+
+
+@dataclass(frozen=True, slots=True)
+class ImprovedEstimates(Estimates):
+    """:class:`Estimates` plus two per-sample flags of the calibration."""
+
+    still: np.ndarray = column(np.bool_)  # taken for a standstill (bias learning)
+    calibrating: np.ndarray = column(np.bool_)  # the mount rotation is not known yet (identity)
+
+
+@dataclass(frozen=True, slots=True)
+class Calibration:
+    """What the estimator knows of its IMU; survives restarts.
+
+    ``rotation`` turns measured bike-frame vectors into the bike frame
+    proper (corrected = rotation · measured), applied after the gyro bias is
+    subtracted.  ``state``: ``"calibrating"`` (rotation still identity,
+    waiting for a standstill of ``level_calibration_s``), ``"calibrated"``
+    (levelled at that standstill), ``"given"`` (from the configuration or a
+    stored calibration).  Times are sample times (``time_ns`` of the chunks).
+    """
+
+    gyro_bias_radps: np.ndarray  # (3,) bike frame FLU, raw axes
+    rotation: np.ndarray  # (3, 3) corrected = rotation @ measured, bike frame
+    state: str
+    time_ns: int | None  # when the rotation was found (None unless "calibrated")
+    samples: int  # accelerometer samples averaged for the rotation
+    bias_samples: int  # still gyro samples averaged into the bias so far
+    bias_time_ns: int | None  # last bias update (None: never learnt here)
+
+    @classmethod
+    def given(cls, *, roll_deg: float = 0.0, pitch_deg: float = 0.0, yaw_deg: float = 0.0,
+              gyro_bias_radps: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0),
+              bias_samples: int = 0) -> Calibration:
+        """A known mount: the IMU turned by these angles on the bike (``mount_*_deg``)."""
+        rot = world_from_bike(np.radians(roll_deg), np.radians(pitch_deg), np.radians(yaw_deg))
+        return cls(np.array(gyro_bias_radps, float).reshape(3), rot, "given", None, 0,
+                   int(bias_samples), None)
+
+    @property
+    def mount_deg(self) -> tuple[float, float, float]:
+        """(roll, pitch, yaw) of the mount, degrees: the ``mount_*_deg`` keys of this rotation."""
+        r = self.rotation
+        pitch = math.asin(max(-1.0, min(1.0, r[2, 0])))
+        return (math.degrees(math.atan2(r[2, 1], r[2, 2])), math.degrees(pitch),
+                math.degrees(math.atan2(r[1, 0], r[0, 0])))
+
+    def to_toml(self) -> str:
+        """``[improved]`` lines that make a later run start with this calibration."""
+        roll, pitch, yaw = self.mount_deg
+        b = self.gyro_bias_radps
+        return "\n".join([
+            "[improved]", 'mount_calibration = "given"', f"mount_roll_deg = {roll!r}",
+            f"mount_pitch_deg = {pitch!r}", f"mount_yaw_deg = {yaw!r}",
+            f"gyro_bias_forward_radps = {float(b[0])!r}", f"gyro_bias_left_radps = {float(b[1])!r}",
+            f"gyro_bias_up_radps = {float(b[2])!r}", "",
+        ])
+
+
+def _kernel():  # the numba module, imported on first use
+    from ebike_viz.estimators import _improved_kernel
+
+    return _improved_kernel
+
+
+@register_estimator("improved")
+class ImprovedEstimator:
+    """Stateful improved estimator: ``process(chunk)`` → :class:`ImprovedEstimates`.
+
+    Results do not depend on how the samples are cut into chunks.  Restarts
+    follow :func:`~ebike_viz.estimators.base.restart_mask` (``observer.max_gap_s``).
+    """
+
+    name = "improved"
+
+    def __init__(self, config: Config | None = None, *,
+                 calibration: Calibration | None = None) -> None:
+        self.config = config or Config()
+        k = _kernel()
+        self._k = k
+        self._run = k.run
+        imp, obs = self.config.improved, self.config.observer
+        prm = np.zeros(k.N_PARAMS)
+        prm[k.P_ALPHA] = obs.alpha_rad_s
+        prm[k.P_ELL] = self.config.bike.sensor_to_rear_axle_m
+        prm[k.P_TAU_BIAS] = imp.bias_time_constant_s
+        prm[k.P_STILL_SPREAD] = imp.still_gyro_spread_radps
+        prm[k.P_BLOCK] = imp.still_block_s
+        prm[k.P_BIAS_MIN_W] = imp.bias_min_weight
+        prm[k.P_LEVEL] = imp.level_calibration_s
+        prm[k.P_RADIUS_A] = imp.roll_pitch_pole_radius_rad_s
+        prm[k.P_RADIUS_B] = imp.speed_pole_radius_rad_s
+        prm[k.P_RADIUS_FAST] = imp.startup_pole_radius_rad_s
+        prm[k.P_TAU_REJ] = imp.rejection_time_constant_s
+        prm[k.P_REJ_SCALE] = imp.rejection_scale_mps2
+        prm[k.P_STALE_WIN] = imp.stale_speed_window_s
+        prm[k.P_STALE_CLIP] = imp.stale_speed_clip_mps
+        prm[k.P_FAST] = imp.startup_fast_s
+        prm[k.P_BLEND] = imp.startup_blend_s
+        prm[k.P_YAW_HZ] = imp.yaw_lowpass_hz
+        prm[k.P_Q] = imp.accel_process_noise
+        prm[k.P_RA] = imp.accel_meas_var
+        prm[k.P_RV] = imp.speed_meas_var
+        prm[k.P_AUTO_LEVEL] = 1.0
+        self._prm = prm
+        self._max_gap_ns = round(obs.max_gap_s * 1e9)
+        self._x = np.zeros(k.N_STATE)
+        self._cal = np.zeros(k.N_CAL)
+        self._cal_t = np.full(2, -1, np.int64)
+        if calibration is None and imp.mount_calibration == "given":
+            calibration = Calibration.given(
+                roll_deg=imp.mount_roll_deg, pitch_deg=imp.mount_pitch_deg,
+                yaw_deg=imp.mount_yaw_deg,
+                gyro_bias_radps=(imp.gyro_bias_forward_radps, imp.gyro_bias_left_radps,
+                                 imp.gyro_bias_up_radps))
+        if calibration is None:
+            calibration = Calibration(
+                np.array([imp.gyro_bias_forward_radps, imp.gyro_bias_left_radps,
+                          imp.gyro_bias_up_radps]), np.eye(3), "calibrating", None, 0, 0, None)
+        self._initial_calibration = calibration
+        self._set_calibration(calibration)
+        self._prev_time_ns: int | None = None
+        self._prev_segment: int | None = None
+
+    # -- the Estimator protocol ------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget the filter state (the next sample restarts it); the calibration stays."""
+        self._prev_time_ns = None
+        self._prev_segment = None
+
+    def process(self, chunk: SampleChunk) -> ImprovedEstimates:
+        t = np.ascontiguousarray(chunk.time_ns, np.int64)
+        n = t.shape[0]
+        segment = np.asarray(chunk.segment)
+        restart, step_ns = restart_mask(
+            t, segment, prev_time_ns=self._prev_time_ns, prev_segment=self._prev_segment,
+            max_gap_ns=self._max_gap_ns)
+        stale = (np.asarray(chunk.status) & int(Status.SPEED_STALE)) != 0
+        g = np.empty((n, 3))
+        cols = np.empty((6, n))
+        flags = np.empty((2, n), np.bool_)
+        self._run(
+            t, restart, step_ns,
+            np.ascontiguousarray(chunk.accel_mps2, np.float64).reshape(n, 3),
+            np.ascontiguousarray(chunk.gyro_radps, np.float64).reshape(n, 3),
+            np.ascontiguousarray(chunk.wheel_speed_mps, np.float64).reshape(n),
+            np.ascontiguousarray(stale), self._prm, self._x, self._cal, self._cal_t,
+            g, cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], flags[0], flags[1],
+        )
+        if n:
+            self._prev_time_ns = int(t[-1])
+            self._prev_segment = int(segment[-1])
+        return ImprovedEstimates(g, cols[0], cols[1], cols[2], cols[3], cols[4], cols[5],
+                                 restart, flags[0], flags[1])
+
+    # -- calibration -----------------------------------------------------------------------------
+
+    @property
+    def calibration(self) -> Calibration:
+        """The current gyro bias and mount rotation (a snapshot)."""
+        k, c, ct = self._k, self._cal, self._cal_t
+        state = CALIBRATION_STATES[int(c[k.C_STATE])]
+        return Calibration(
+            c[k.C_BIAS:k.C_BIAS + 3].copy(), c[k.C_ROT:k.C_ROT + 9].reshape(3, 3).copy(), state,
+            int(ct[k.T_LEVEL]) if ct[k.T_LEVEL] >= 0 else None, int(c[k.C_LEVEL_N]),
+            int(c[k.C_BIAS_N]), int(ct[k.T_BIAS]) if ct[k.T_BIAS] >= 0 else None,
+        )
+
+    def reset_calibration(self) -> None:
+        """Back to the calibration the estimator was built with (e.g. after re-mounting the IMU)."""
+        self._set_calibration(self._initial_calibration)
+
+    def _set_calibration(self, cal: Calibration) -> None:
+        k = self._k
+        rot = np.asarray(cal.rotation, float)
+        if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-9) \
+                or np.linalg.det(rot) < 0:
+            raise ValueError("calibration.rotation must be a proper 3x3 rotation matrix")
+        if cal.state not in CALIBRATION_STATES:
+            raise ValueError(f"calibration.state must be one of {', '.join(CALIBRATION_STATES)}")
+        self._cal[k.C_STATE] = CALIBRATION_STATES.index(cal.state)
+        self._cal[k.C_BIAS:k.C_BIAS + 3] = np.asarray(cal.gyro_bias_radps, float).reshape(3)
+        self._cal[k.C_ROT:k.C_ROT + 9] = rot.reshape(9)
+        self._cal[k.C_BIAS_N] = cal.bias_samples
+        self._cal[k.C_LEVEL_N] = cal.samples
+        self._cal_t[k.T_LEVEL] = -1 if cal.time_ns is None else cal.time_ns
+        self._cal_t[k.T_BIAS] = -1 if cal.bias_time_ns is None else cal.bias_time_ns
