@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ebike_viz.frames import paper_accel, roll_pitch_from_gravity
+from ebike_viz.frames import GRAVITY_MPS2, paper_accel, roll_pitch_from_gravity
 
 
 class DatasetError(ValueError):
@@ -79,21 +79,33 @@ class ImuRecording:
         return np.zeros(len(self), np.uint8)
 
 
-def roll_pitch_from_quaternion(q_wxyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Roll and pitch (rad) of a sensor whose orientation is ``q`` (w, x, y, z; sensor → world, z up).
+def up_from_quaternion(q_wxyz: np.ndarray) -> np.ndarray:
+    """World up in sensor axes for orientations ``q`` (w, x, y, z; sensor → world, z up).
 
-    World up in sensor axes is the third row of the rotation matrix R(q); a
-    still sensor reads +g along it, which gives the paper's a_s and g_s.
+    It is the third row of the rotation matrix R(q); a still sensor reads +g along it.
     """
     q = np.asarray(q_wxyz, float)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    up = np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)
-    return roll_pitch_from_gravity(paper_accel(up))
+    return np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)
 
 
-def load_repoimu(path: str | Path) -> ImuRecording:
-    """RepoIMU as shipped with ``ahrs`` (``repoIMU.csv``): 100 Hz, Vicon truth."""
+def roll_pitch_from_quaternion(q_wxyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Roll and pitch (rad) of a sensor whose orientation is ``q`` (sensor → world, z up)."""
+    return roll_pitch_from_gravity(paper_accel(up_from_quaternion(q_wxyz)))
+
+
+def load_repoimu(path: str | Path, *, align: bool = True) -> ImuRecording:
+    """RepoIMU as shipped with ``ahrs`` (``repoIMU.csv``): 100 Hz, Vicon truth.
+
+    The Vicon body frame is not the IMU's: at rest at the start the reference
+    says level while the accelerometer reads 1.2° of roll and 0.5° of pitch,
+    and every estimator carries that offset.  With ``align`` the reference is
+    turned by the one fixed rotation that best maps its up vector onto the
+    accelerometer's direction over the quasi-static samples (gyro below
+    0.1 rad/s, |f| within 0.2 m/s² of g; Kabsch/SVD).  It touches only the
+    reference and is the same for every estimator.
+    """
     path = Path(path)
     try:
         data = np.genfromtxt(path, delimiter=";", skip_header=2, dtype=float)
@@ -103,20 +115,36 @@ def load_repoimu(path: str | Path) -> ImuRecording:
         raise DatasetError(f"{path} is not a RepoIMU CSV (time; quaternion; acc; gyro; ...)")
     t = data[:, 0]
     time_ns = np.rint((t - t[0]) * 1e9).astype(np.int64)
-    roll, pitch = roll_pitch_from_quaternion(data[:, 1:5])
-    n = t.size
-    return ImuRecording("RepoIMU", time_ns, np.ascontiguousarray(data[:, 5:8]),
-                        np.ascontiguousarray(data[:, 8:11]), roll, pitch, np.ones(n, bool))
+    acc, gyr = np.ascontiguousarray(data[:, 5:8]), np.ascontiguousarray(data[:, 8:11])
+    up = up_from_quaternion(data[:, 1:5])
+    if align:
+        up = up @ reference_alignment(up, acc, gyr).T
+    roll, pitch = roll_pitch_from_gravity(paper_accel(up))
+    return ImuRecording("RepoIMU", time_ns, acc, gyr, roll, pitch, np.ones(t.size, bool))
+
+
+def reference_alignment(up: np.ndarray, accel: np.ndarray, gyro: np.ndarray) -> np.ndarray:
+    """Rotation R (sensor axes) with accel direction ≈ R·up on quasi-static samples (Kabsch)."""
+    norm = np.linalg.norm(accel, axis=1)
+    calm = (np.linalg.norm(gyro, axis=1) < 0.1) & (np.abs(norm - GRAVITY_MPS2) < 0.2)
+    calm &= np.all(np.isfinite(up), axis=1)
+    if np.count_nonzero(calm) < 10:
+        return np.eye(3)
+    h = up[calm].T @ (accel[calm] / norm[calm, None])
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    return vt.T @ np.diag([1.0, 1.0, d]) @ u.T
 
 
 def load_broad(path: str | Path) -> ImuRecording:
     """One BROAD trial (``.mat``): IMU and optical reference at the trial's rate."""
     from scipy.io import loadmat  # only this loader needs it
+    from scipy.io.matlab import MatReadError
 
     path = Path(path)
     try:
         m = loadmat(path)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, MatReadError) as exc:
         raise DatasetError(f"cannot read {path} as a BROAD .mat file: {exc}") from None
     try:
         acc, gyr, quat = m["imu_acc"], m["imu_gyr"], m["opt_quat"]
