@@ -9,9 +9,12 @@ gains, all on the same samples (bike frame FLU).  Data sets:
 
 * ``paper ride``: ``ebike_viz.sim`` scenario ``paper``, 200 Hz, seed 1 (tuning);
 * ``commute, faults``: ``recordings/commute-faults.bin`` (dropped frames, bit
-  flips, garbage, a reboot, a disconnect), decoded by the bridge (held out);
+  flips, garbage, a reboot, a disconnect), decoded by the bridge (tuning: it
+  showed the start-up averaging and the in-motion bias were needed);
 * ``paper ride, tilted mount``: scenario ``paper``, seed 2, with the IMU turned
   2° in roll and 3° in pitch on the bike (rotated here) (held out);
+* ``dublin, faults``: scenario ``dublin`` (a real ride's profile), 200 Hz,
+  seed 7, 0.5 % frames dropped, a reboot and a disconnect (held out);
 * ``RepoIMU`` (tuning) and ``BROAD trial 10`` (held out): ``recordings/real/``.
 
 RMS and max error of roll, pitch (°), yaw rate (°/s), longitudinal
@@ -102,21 +105,22 @@ def _align(rec_us: np.ndarray, fw: np.ndarray) -> np.ndarray:
     return pos
 
 
-def simulated_case(name: str, *, seed: int, tuned: bool, tilt: bool = False) -> Case:
-    sim = simulate("paper", seed=seed, rate_hz=200)
+def simulated_case(name: str, *, seed: int, tuned: bool, tilt: bool = False,
+                   scenario: str = "paper", faults: str | None = None) -> Case:
+    sim = simulate(scenario, seed=seed, rate_hz=200, faults=faults)
     samples = TelemetryStream(mount=Config().imu_mount).feed(sim.stream.data).samples
     truth = truth_columns(sim.ride)
     row = _align(samples.time_ns // 1000, truth["fw_time_us"].astype(np.int64))
     return _ride_case(name, samples, truth, row, tuned=tuned, tilt_deg=TILT_DEG if tilt else None)
 
 
-def faults_case() -> Case:
+def faults_case(*, tuned: bool) -> Case:
     stream = TelemetryStream(mount=Config().imu_mount)
     samples = stream.feed((ROOT / "recordings" / "commute-faults.bin").read_bytes()).samples
     table = read_truth_csv(ROOT / "recordings" / "commute-faults.truth.csv.gz")
     truth = {c: table[c] for c in table.columns}
     row = _align(samples.time_ns // 1000, truth["fw_time_us"].astype(np.int64))
-    return _ride_case("commute, faults", samples, truth, row, tuned=False)
+    return _ride_case("commute, faults", samples, truth, row, tuned=tuned)
 
 
 def real_case(rec, *, tuned: bool) -> Case:
@@ -227,8 +231,10 @@ def score(case: Case, values: dict[str, np.ndarray]) -> dict[str, tuple[float, f
 def cases() -> list[Case]:
     return [
         simulated_case("paper ride", seed=1, tuned=True),
-        faults_case(),
+        faults_case(tuned=True),
         simulated_case("paper ride, tilted mount", seed=2, tuned=False, tilt=True),
+        simulated_case("dublin, faults", seed=7, tuned=False, scenario="dublin",
+                       faults="drop=0.005,reboot,disconnect"),
         real_case(load_repoimu(REAL / "repoIMU.csv"), tuned=True),
         real_case(load_broad(REAL / "broad_10_undisturbed_slow_translation_A.mat"), tuned=False),
     ]

@@ -90,14 +90,17 @@ class ImprovedConfig:
     still_gyro_spread_radps: float = 0.02  # still: wheel at 0 and gyro spread (RMS/axis) below
     still_block_s: float = 0.5  # still samples are averaged in blocks this long
     bias_min_weight: float = 0.025  # smallest weight of a new block in the bias update
+    bias_integral_gain: float = 0.01  # in motion: integral gain of the gyro bias, 1/s² (0: off)
     level_calibration_s: float = 2.0  # standstill averaged for the mount (level) calibration
-    roll_pitch_pole_radius_rad_s: float = 0.2  # L̄_a Butterworth radius (slow)
+    roll_pitch_pole_radius_rad_s: float = 0.4  # L̄_a Butterworth radius (slow)
     speed_pole_radius_rad_s: float = 0.7  # L̄_b Butterworth radius
+    angular_accel_lowpass_hz: float = 5.0  # gyro low-pass before it is differentiated (ω̇)
     rejection_time_constant_s: float = 0.5  # running mean of the acceleration disturbance
     rejection_scale_mps2: float = 1.0  # weight w = 1/(1 + (e/scale)²)
     stale_speed_window_s: float = 2.0  # after the wheel goes stale, clip v̂ this long
     stale_speed_clip_mps: float = 0.5
     startup_pole_radius_rad_s: float = 1.0  # both blocks' radius right after a (re)start
+    startup_average_s: float = 0.5  # after a start, ĝ averages a − a_c this long
     startup_fast_s: float = 3.0  # startup radius this long after a start
     startup_blend_s: float = 3.0  # then blend to the slow radii over this long
     yaw_lowpass_hz: float = 3.0  # first-order low-pass of the yaw rate
@@ -291,14 +294,17 @@ _IMPROVED_BOUNDS = {
     "still_gyro_spread_radps": (0.0, 1.0, False),
     "still_block_s": (0.0, 60.0, False),
     "bias_min_weight": (0.0, 1.0, False),
+    "bias_integral_gain": (0.0, 10.0, True),
     "level_calibration_s": (0.0, 600.0, False),
     "roll_pitch_pole_radius_rad_s": (0.0, 100.0, False),
     "speed_pole_radius_rad_s": (0.0, 100.0, False),
+    "angular_accel_lowpass_hz": (0.0, 1000.0, False),
     "rejection_time_constant_s": (0.0, 60.0, False),
     "rejection_scale_mps2": (0.0, 1000.0, False),
     "stale_speed_window_s": (0.0, 600.0, True),
     "stale_speed_clip_mps": (0.0, 100.0, True),
     "startup_pole_radius_rad_s": (0.0, 100.0, False),
+    "startup_average_s": (0.0, 60.0, True),
     "startup_fast_s": (0.0, 600.0, True),
     "startup_blend_s": (0.0, 600.0, True),
     "yaw_lowpass_hz": (0.0, 1000.0, False),

@@ -42,7 +42,10 @@ P_Q = 17
 P_RA = 18
 P_RV = 19
 P_AUTO_LEVEL = 20  # 1.0: level the mount at the first standstill
-N_PARAMS = 21
+P_BIAS_KI = 21  # integral gain of the in-motion gyro bias, 1/s²
+P_WDOT_HZ = 22  # low-pass of the gyro before differentiating it
+P_AVG = 23  # after a start, ĝ is the running mean of the accelerometer this long, s
+N_PARAMS = 24
 
 # -- filter and tracker state (float64 array) --------------------------------------------------
 X_G = 0  # ĝ (3), paper sensor frame
@@ -62,7 +65,9 @@ X_S2 = 17  # running gyro spread², per axis
 X_BLK = 18  # block: sum (3), n, duration
 X_PEND = 23  # pending block: sum (3), n, valid
 X_LVL = 28  # level accumulation: sum (3), n, duration
-N_STATE = 33
+X_WF = 33  # low-passed ω1, ω2, for ω̇ (ω̇3 does not enter with r along Z_s)
+X_K = 35  # samples since the (re)start
+N_STATE = 36
 
 # -- calibration (float64 array; survives restarts) ---------------------------------------------
 C_STATE = 0  # 0 calibrating, 1 calibrated (auto), 2 given
@@ -232,9 +237,20 @@ def run(
         a1, a2, a3 = -au, al, -af
         w1, w2, w3 = gu, -gl, gf
 
-        # -- step 3: the full centripetal term ------------------------------------------------
-        ac1 = -vm * w2 - ell * w1 * w3
-        ac2 = vm * w1 - ell * w2 * w3
+        # -- step 3: the full centripetal term with the lever arm r = (0, 0, ℓ) --------------
+        # a_c = v·(−ω2, ω1, 0) − ω×(ω×r) − ω̇×r, ω̇ from the gyro low-passed (its noise
+        # differentiated would swamp the rejection weight)
+        if r:
+            x[X_WF], x[X_WF + 1] = w1, w2
+            wd1 = wd2 = 0.0
+        else:
+            cw = -math.expm1(-_TWO_PI * prm[P_WDOT_HZ] * h)
+            f1 = x[X_WF] + cw * (w1 - x[X_WF])
+            f2 = x[X_WF + 1] + cw * (w2 - x[X_WF + 1])
+            wd1, wd2 = (f1 - x[X_WF]) / h, (f2 - x[X_WF + 1]) / h
+            x[X_WF], x[X_WF + 1] = f1, f2
+        ac1 = -vm * w2 - ell * (w1 * w3 + wd2)
+        ac2 = vm * w1 - ell * (w2 * w3 - wd1)
         ac3 = ell * (w1 * w1 + w2 * w2)
 
         # -- step 6: stale wheel speed --------------------------------------------------------
@@ -251,6 +267,7 @@ def run(
             x[X_ALPF] = 0.0
             x[X_V] = vm
             x[X_T] = 0.0
+            x[X_K] = 0.0
             x[X_DIST] = 0.0
             a17 = x[X_G + 2] - a3 + ac3
             x[X_KV] = vm
@@ -260,6 +277,7 @@ def run(
             x[X_P11] = prm[P_RA]
         else:
             x[X_T] += h
+            x[X_K] += 1.0
             # start-up: fast radius, then a linear blend of the radii to the slow ones
             if prm[P_BLEND] > 0.0:
                 s = min(1.0, max(0.0, (x[X_T] - prm[P_FAST]) / prm[P_BLEND]))
@@ -300,9 +318,32 @@ def run(
             # L̄_a = σ·[[−1, 1], [−1, −1]], σ = ra/√2;  L̄_b = [[0, −rb²], [rb − α, −rb²], [0, −rb]]
             sig = ra * _SQRT1_2
             rb2 = rb * rb
-            x[X_G] = g1 + h * sig * (e2 - e1w)
-            x[X_G + 1] = g2 - h * sig * (e1w + e2)
-            x[X_G + 2] = g3 - h * rb2 * e4
+            d1 = sig * (e2 - e1w)
+            d2 = -sig * (e1w + e2)
+            d3 = -rb2 * e4
+            if x[X_T] < prm[P_AVG]:
+                # step 7: right after a start ĝ is the (gyro-turned) mean of a − a_c, not
+                # one vibrating sample
+                kw = 1.0 / (x[X_K] + 1.0)
+                x[X_G] = g1 + kw * (a1 - ac1 - g1)
+                x[X_G + 1] = g2 + kw * (a2 - ac2 - g2)
+                x[X_G + 2] = g3 + kw * (a3 - ac3 - g3)
+            else:
+                x[X_G] = g1 + h * d1
+                x[X_G + 1] = g2 + h * d2
+                x[X_G + 2] = g3 + h * d3
+            if s >= 1.0 and prm[P_BIAS_KI] > 0.0:
+                # in motion, the gyro bias follows the rotation rate that the correction
+                # stands for, δω = (Δĝ × ĝ)/|ĝ|² (integral action, as Mahony's)
+                gg = g1 * g1 + g2 * g2 + g3 * g3
+                kk = -prm[P_BIAS_KI] * h / gg
+                db1 = kk * (d2 * g3 - d3 * g2)
+                db2 = kk * (d3 * g1 - d1 * g3)
+                db3 = kk * (d1 * g2 - d2 * g1)
+                # paper frame → bike frame (S is its own inverse) → raw axes (Rᵀ)
+                pf, pl, pu = db3, -db2, db1
+                for j in range(3):
+                    cal[C_BIAS + j] += rot[0, j] * pf + rot[1, j] * pl + rot[2, j] * pu
             x[X_ALPF] = alpf + h * (alpha * e3 + (rb - alpha) * e3w - rb2 * e4)  # eq. (7)
             x[X_V] = v + h * ((g3 + ac3 - a3) - rb * e4)  # eq. (8)
 

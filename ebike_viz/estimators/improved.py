@@ -137,6 +137,9 @@ class ImprovedEstimator:
         prm[k.P_RA] = imp.accel_meas_var
         prm[k.P_RV] = imp.speed_meas_var
         prm[k.P_AUTO_LEVEL] = 1.0
+        prm[k.P_BIAS_KI] = imp.bias_integral_gain
+        prm[k.P_WDOT_HZ] = imp.angular_accel_lowpass_hz
+        prm[k.P_AVG] = imp.startup_average_s
         self._prm = prm
         self._max_gap_ns = round(obs.max_gap_s * 1e9)
         self._x = np.zeros(k.N_STATE)

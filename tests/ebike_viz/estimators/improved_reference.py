@@ -89,9 +89,15 @@ class ReferenceImproved:
             self._drop_blocks()
         a = -S @ self.rot @ f
         w = S @ self.rot @ (w_raw - self.bias)
-        # step 3
-        ac = vm * np.array([-w[1], w[0], 0.0]) + self.ell * np.array(
-            [-w[0] * w[2], -w[1] * w[2], w[0] ** 2 + w[1] ** 2])
+        # step 3: a_c = v·(−ω2, ω1, 0) − ω×(ω×r) − ω̇×r, r = (0, 0, ℓ), ω̇ of the low-passed ω
+        if restart:
+            self.wf, wdot = w.copy(), np.zeros(3)
+        else:
+            new = self.wf + (1.0 - math.exp(-2.0 * math.pi * c.angular_accel_lowpass_hz * h)) * (
+                w - self.wf)
+            wdot, self.wf = (new - self.wf) / h, new
+        r = np.array([0.0, 0.0, self.ell])
+        ac = vm * np.array([-w[1], w[0], 0.0]) - np.cross(w, np.cross(w, r)) - np.cross(wdot, r)
         # step 6
         if stale:
             self.stale_t = 0.0 if (restart or self.stale_t < 0) else self.stale_t + h
@@ -100,11 +106,12 @@ class ReferenceImproved:
         clip = stale and self.stale_t < c.stale_speed_window_s
         if restart:  # step 7
             self.g = a - ac
-            self.alpf, self.v, self.t, self.dist = 0.0, vm, 0.0, 0.0
+            self.alpf, self.v, self.t, self.dist, self.k = 0.0, vm, 0.0, 0.0, 0
             self.kf = np.array([vm, self.g[2] - a[2] + ac[2]])
             self.P = np.diag([c.speed_meas_var, c.accel_meas_var])
         else:
             self.t += h
+            self.k += 1
             blend = (self.t - c.startup_fast_s) / c.startup_blend_s if c.startup_blend_s else (
                 1.0 if self.t >= c.startup_fast_s else 0.0)
             s = min(1.0, max(0.0, blend))
@@ -129,7 +136,14 @@ class ReferenceImproved:
             dz = Lb @ ew[2:]
             dz[1] += self.alpha * e[2]  # eq. (7): α·(g3 − a_lpf − a3 + ac3)
             dz[2] += g[2] + ac[2] - a[2]  # eq. (8)
-            self.g = np.concatenate([g[:2] + h * (La @ ew[:2]), [g[2] + h * dz[0]]])
+            dg = np.concatenate([La @ ew[:2], [dz[0]]])
+            if self.t < c.startup_average_s:  # running mean of a − a_c right after a start
+                self.g = g + (a - ac - g) / (self.k + 1)
+            else:
+                self.g = g + h * dg
+            if s >= 1.0 and c.bias_integral_gain > 0:  # in-motion bias: δω = (Δĝ × ĝ)/|ĝ|²
+                dw = np.cross(dg, g) / (g @ g)
+                self.bias = self.bias + self.rot.T @ S.T @ (-c.bias_integral_gain * h * dw)
             self.alpf += h * dz[1]
             self.v += h * dz[2]
             # step 8: Kalman filter on (v, a)
