@@ -90,9 +90,9 @@ class ImprovedConfig:
     still_gyro_spread_radps: float = 0.02  # still: wheel at 0 and gyro spread (RMS/axis) below
     still_block_s: float = 0.5  # still samples are averaged in blocks this long
     bias_min_weight: float = 0.025  # smallest weight of a new block in the bias update
-    bias_integral_gain: float = 0.01  # in motion: integral gain of the gyro bias, 1/s² (0: off)
+    bias_integral_gain: float = 0.03  # in motion: integral gain of the gyro bias, 1/s² (0: off)
     level_calibration_s: float = 2.0  # standstill averaged for the mount (level) calibration
-    roll_pitch_pole_radius_rad_s: float = 0.4  # L̄_a Butterworth radius (slow)
+    roll_pitch_pole_radius_rad_s: float = 0.5  # L̄_a Butterworth radius (slow)
     speed_pole_radius_rad_s: float = 0.7  # L̄_b Butterworth radius
     angular_accel_lowpass_hz: float = 5.0  # gyro low-pass before it is differentiated (ω̇)
     rejection_time_constant_s: float = 0.5  # running mean of the acceleration disturbance
