@@ -102,7 +102,7 @@ def live(kind: str, rate: int) -> None:
           f"p99 {np.percentile(lat_us, 99):.0f} us, max {lat_us.max():.0f} us")
 
 
-def startup(kind: str, env: dict[str, str], label: str) -> None:
+def startup(kind: str, env: dict[str, str], label: str, *, repeat: int = 1) -> None:
     if kind == "improved":
         code = STARTUP.format(
             import_line="from ebike_viz.estimators.improved import ImprovedEstimator",
@@ -110,12 +110,16 @@ def startup(kind: str, env: dict[str, str], label: str) -> None:
     else:
         code = STARTUP.format(import_line="from ebike_viz.observer import ShadowObserver",
                               cls="ShadowObserver")
-    t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, check=True,
-                          capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    print(f"  start-up, {label}: {wall:.2f} s for the process, "
-          f"{float(done.stdout):.2f} s from the first import to the first result")
+    walls, inner = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        done = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, check=True,
+                              capture_output=True, text=True)
+        walls.append(time.perf_counter() - t0)
+        inner.append(float(done.stdout))
+    runs = f" (median of {repeat})" if repeat > 1 else ""
+    print(f"  start-up, {label}{runs}: {np.median(walls):.2f} s for the process, "
+          f"{np.median(inner):.2f} s from the first import to the first result")
 
 
 def main() -> None:
@@ -134,9 +138,9 @@ def main() -> None:
             with tempfile.TemporaryDirectory() as cache:
                 env["NUMBA_CACHE_DIR"] = cache
                 startup(kind, env, "numba cache cold")
-                startup(kind, env, "numba cache warm")
+                startup(kind, env, "numba cache warm", repeat=5)
         else:
-            startup(kind, env, "no compilation")
+            startup(kind, env, "no compilation", repeat=5)
 
 
 if __name__ == "__main__":
