@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/accuracy.py [--markdown]
 
-Estimators: the paper's observer (``ShadowObserver``), ``improved``, and, when
+Estimators: the paper's observer (``PaperObserver``), ``improved``, and, when
 the ``eval`` extra is installed (``pip install -e '.[eval]'``), Madgwick and
 Mahony from ``ahrs`` and Fusion from ``imufusion``, each with its default
 gains, all on the same samples (bike frame FLU).  Data sets:
@@ -40,11 +40,11 @@ from ebike_viz.assist import assist_command
 from ebike_viz.config import Config
 from ebike_viz.datasets import load_broad, load_repoimu, roll_pitch_from_quaternion
 from ebike_viz.estimators.improved import ImprovedEstimator
+from ebike_viz.estimators.paper import PaperObserver
 from ebike_viz.frames import world_from_bike
-from ebike_viz.observer import ShadowObserver
 from ebike_viz.sim import read_truth_csv, simulate
 from ebike_viz.sim.truth import truth_columns
-from firmware_bridge.stream import TelemetryStream
+from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder
 from firmware_bridge.timebase import WRAP_US
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,10 +65,6 @@ class Chunk:
     wheel_speed_mps: np.ndarray
     status: np.ndarray
 
-    @property
-    def speed_mps(self) -> np.ndarray:
-        return self.wheel_speed_mps
-
 
 @dataclass(frozen=True, slots=True)
 class Case:
@@ -88,7 +84,7 @@ def _ride_case(name: str, samples, truth: dict[str, np.ndarray], row: np.ndarray
         rot = world_from_bike(np.radians(tilt_deg[0]), np.radians(tilt_deg[1]), 0.0)
         acc, gyr = acc @ rot, gyr @ rot
     chunk = Chunk(samples.time_ns, samples.segment, np.ascontiguousarray(acc),
-                  np.ascontiguousarray(gyr), samples.speed_mps, samples.status)
+                  np.ascontiguousarray(gyr), samples.wheel_speed_mps, samples.status)
     pick = {"roll": "roll_deg", "pitch": "pitch_deg", "yaw rate": "yaw_rate_dps",
             "accel": "accel_mps2", "force": "motor_force_N"}
     return Case(name, chunk, {q: np.asarray(truth[c])[row] for q, c in pick.items()}, 10.0,
@@ -108,14 +104,14 @@ def _align(rec_us: np.ndarray, fw: np.ndarray) -> np.ndarray:
 def simulated_case(name: str, *, seed: int, tuned: bool, tilt: bool = False,
                    scenario: str = "paper", faults: str | None = None) -> Case:
     sim = simulate(scenario, seed=seed, rate_hz=200, faults=faults)
-    samples = TelemetryStream(mount=Config().imu_mount).feed(sim.stream.data).samples
+    samples = EbikeV1Decoder(mount=Config().imu_mount).feed(sim.stream.data).samples
     truth = truth_columns(sim.ride)
     row = _align(samples.time_ns // 1000, truth["fw_time_us"].astype(np.int64))
     return _ride_case(name, samples, truth, row, tuned=tuned, tilt_deg=TILT_DEG if tilt else None)
 
 
 def faults_case(*, tuned: bool) -> Case:
-    stream = TelemetryStream(mount=Config().imu_mount)
+    stream = EbikeV1Decoder(mount=Config().imu_mount)
     samples = stream.feed((ROOT / "recordings" / "commute-faults.bin").read_bytes()).samples
     table = read_truth_csv(ROOT / "recordings" / "commute-faults.truth.csv.gz")
     truth = {c: table[c] for c in table.columns}
@@ -143,10 +139,11 @@ def _force(config: Config, accel: np.ndarray, g3: np.ndarray, wheel: np.ndarray)
 
 def run_paper(case: Case) -> dict[str, np.ndarray]:
     config = Config()
-    e = ShadowObserver(config).process(case.chunk)
+    e = PaperObserver(config).process(case.chunk)
     return {"roll": np.degrees(e.roll_rad), "pitch": np.degrees(e.pitch_rad),
             "yaw rate": np.degrees(e.yaw_rate_radps), "accel": e.accel_mps2,
-            "force": e.motor_force_N}
+            "force": _force(config, e.accel_mps2, e.gravity_mps2[:, 2],
+                            case.chunk.wheel_speed_mps)}
 
 
 def run_improved(case: Case) -> dict[str, np.ndarray]:

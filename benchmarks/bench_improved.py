@@ -29,7 +29,7 @@ import numpy as np
 
 from ebike_viz.config import Config
 from ebike_viz.estimators.improved import ImprovedEstimator
-from ebike_viz.observer import ShadowObserver
+from ebike_viz.estimators.paper import PaperObserver
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,7 +44,7 @@ n = 10
 chunk = SimpleNamespace(time_ns=np.arange(1, n + 1, dtype=np.int64) * 5_000_000,
                         segment=np.zeros(n, np.int32), accel_mps2=np.tile([0.0, 0.0, 9.81], (n, 1)),
                         gyro_radps=np.zeros((n, 3)), wheel_speed_mps=np.zeros(n),
-                        speed_mps=np.zeros(n), status=np.zeros(n, np.uint8))
+                        status=np.zeros(n, np.uint8))
 est = {cls}(Config())
 est.process(chunk)
 print(time.perf_counter() - t0)
@@ -62,13 +62,12 @@ def ride(n: int, rate: int, *, jitter: bool, seed: int = 0) -> SimpleNamespace:
         accel_mps2=np.array([0.3, 0.0, 9.81]) + rng.normal(0, 0.8, (n, 3)),
         gyro_radps=rng.normal(0, 0.05, (n, 3)),
         wheel_speed_mps=speed,
-        speed_mps=speed,  # the paper observer's name for it, until the rename
         status=np.zeros(n, np.uint8),
     )
 
 
 def make(kind: str):
-    return ImprovedEstimator(Config()) if kind == "improved" else ShadowObserver(Config())
+    return ImprovedEstimator(Config()) if kind == "improved" else PaperObserver(Config())
 
 
 def batch(kind: str, n: int, rate: int, repeat: int) -> None:
@@ -108,8 +107,8 @@ def startup(kind: str, env: dict[str, str], label: str, *, repeat: int = 1) -> N
             import_line="from ebike_viz.estimators.improved import ImprovedEstimator",
             cls="ImprovedEstimator")
     else:
-        code = STARTUP.format(import_line="from ebike_viz.observer import ShadowObserver",
-                              cls="ShadowObserver")
+        code = STARTUP.format(import_line="from ebike_viz.estimators.paper import PaperObserver",
+                              cls="PaperObserver")
     walls, inner = [], []
     for _ in range(repeat):
         t0 = time.perf_counter()

@@ -71,10 +71,6 @@ class ImuRecording:
         return np.zeros(len(self))
 
     @property
-    def speed_mps(self) -> np.ndarray:  # the field's name before the rename, for the paper observer
-        return self.wheel_speed_mps
-
-    @property
     def status(self) -> np.ndarray:
         return np.zeros(len(self), np.uint8)
 

@@ -1,12 +1,16 @@
-"""The only module that knows every stage: source → decoder → observer → sinks.
+"""The only module that knows every stage: source → decoder → estimators → sinks.
 
-Live and replay run the same loop.  A source yields reads; the
-:class:`firmware_bridge.stream.EbikeV1Decoder` decodes them; the
-:class:`~ebike_viz.observer.ShadowObserver` estimates (shadow mode: nothing
-is ever sent to the bike); each :class:`~ebike_viz.ride.RideBlock` goes to
-every sink.  A sink that fails (viewer gone, disk full) is reported once and
-dropped; decoding, estimation and the other sinks go on.  Live recordings are
-written by the source's reader thread, so they never wait for any of this.
+Live and replay run the same loop.  A source yields reads; the decoder of the
+source's protocol (:func:`firmware_bridge.decoders.make_decoder`) turns them
+into samples; every estimator the user chose
+(:func:`ebike_viz.estimators.base.make_estimators`) estimates, and
+:func:`ebike_viz.assist.assist_for` computes each one's assist command (shadow
+mode: nothing is ever sent to the bike); each :class:`~ebike_viz.ride.RideBlock`
+goes to every sink.  A sink that fails (viewer gone, disk full) is reported
+once and dropped; decoding, estimation and the other sinks go on.  Live
+recordings are written by the source's reader thread, so they never wait for
+any of this.  Adding a device, an estimator or an output never touches this
+module: each goes through its registry.
 """
 
 from __future__ import annotations

@@ -209,17 +209,17 @@ def test_bad_improved_config_is_refused() -> None:
 
 def test_kernel_equals_the_python_reference_on_a_short_ride() -> None:
     from ebike_viz.sim import simulate
-    from firmware_bridge.stream import TelemetryStream
+    from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder
 
     config = Config()
     sim = simulate("paper", duration_s=14.0, rate_hz=100, seed=4, faults="reboot=9")
-    s = TelemetryStream(mount=config.imu_mount).feed(sim.stream.data).samples
+    s = EbikeV1Decoder(mount=config.imu_mount).feed(sim.stream.data).samples
     stale = (s.status & int(Status.SPEED_STALE)) != 0
-    chunk = Chunk(s.time_ns, s.segment, s.accel_mps2, s.gyro_radps, s.speed_mps, s.status)
+    chunk = Chunk(s.time_ns, s.segment, s.accel_mps2, s.gyro_radps, s.wheel_speed_mps, s.status)
     e = ImprovedEstimator(config).process(chunk)
     ref = ReferenceImproved(config)
     rows = [ref.step(int(s.time_ns[k]), int(s.segment[k]), s.accel_mps2[k], s.gyro_radps[k],
-                     float(s.speed_mps[k]), bool(stale[k])) for k in range(len(s))]
+                     float(s.wheel_speed_mps[k]), bool(stale[k])) for k in range(len(s))]
     assert e.restart.sum() == 2 and stale.any() and (~stale).any()
     np.testing.assert_array_equal(e.restart, [r["restart"] for r in rows])
     for name, key in (("roll_rad", "roll"), ("pitch_rad", "pitch"), ("yaw_rate_radps", "yaw"),
