@@ -74,6 +74,7 @@ class ReplaySource:
 
     def __init__(self, path: str | Path, *, block_bytes: int = rec.BLOCK_BYTES) -> None:
         self.source = rec.open_source(path, block_bytes=block_bytes)
+        rec.require_telemetry(self.source)  # another tool's MCAP: the line inspect gives
         self.path = self.source.path
         self.description = f"{self.source.kind.value} {self.path}"
         self.recording_path: Path | None = None

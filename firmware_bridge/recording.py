@@ -11,44 +11,52 @@ File layout (docs/recording.md has the details)::
 
 The writer is unchunked and flushes (``flush`` + ``os.fsync``) at least every
 ``flush_interval_s``, so after ``kill -9`` or a power cut the file holds every
-record up to the last flush.  The reader never needs the summary: it scans
-the data section record by record and stops, keeping everything before it,
-at the first record that is cut short or does not parse.
+record up to the last flush.  :class:`RecordingLimits` keep a flooding peer
+from filling the disk; a disk that fills anyway ends the recording with one
+message, and what was written stays readable.
 
-Readers (:func:`open_source`) stream in bounded memory: ``iter_blocks()``
-yields :class:`Block` objects of about ``block_bytes`` of file each.
+Readers (:func:`open_source`) stream in bounded memory whatever the input:
+``iter_blocks()`` yields :class:`Block` objects of about ``block_bytes`` of
+file or stream bytes each.  They never need the summary: they scan the data
+section record by record, decompress chunks written by other tools in
+bounded pieces (a chunk that decompresses to gigabytes is fine), cut huge
+messages into several reads, skip and count what cannot be used (a chunk
+with a bad CRC or unknown compression, an unreadable event), and stop,
+keeping everything before it, at bytes that are no MCAP record.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import datetime as dt
+import errno
 import io
 import json
 import logging
 import os
+import stat
 import struct
 import threading
 import time
-from collections.abc import Iterator, Mapping
+import zlib
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from importlib import metadata as importlib_metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
+import lz4.frame
 import numpy as np
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile, McapError
+import zstandard
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Header, Metadata
-from mcap.records import Message as McapMessage
-from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
 from firmware_bridge.chunks import RawChunk
 from firmware_bridge.errors import RecordingError
 from firmware_bridge.framing import MAX_ENCODED, MIN_ENCODED
+from firmware_bridge.text import printable, scrub, scrub_value
 
 log = logging.getLogger(__name__)
 
@@ -71,17 +79,33 @@ FORMAT = "ebike-viz-recording/1"
 
 #: Default flush + fsync period of the writer (the guarantee is "at least once a second").
 FLUSH_INTERVAL_S = 0.5
-#: File bytes per :class:`Block` when reading.
+#: File (or stream) bytes per :class:`Block` when reading.
 BLOCK_BYTES = 2 << 20
-#: A record claiming more than this is damage, not data (ours are a few kB).
+#: Most reads per :class:`Block` (a chunk of tiny messages must not make one huge block).
+BLOCK_READS = 1 << 16
+#: A record other than a message or chunk claiming more than this is damage, not data.
 MAX_RECORD_BYTES = 64 << 20
+#: Longest piece of a message handed on as one read: a longer message becomes several
+#: :class:`RawChunk` with the same host times, so it never sits in memory whole.
+PIECE_BYTES = 1 << 20
+#: A CRC-checked chunk up to this size (decompressed) is checked and read in one pass;
+#: a larger one is decompressed twice (check, then read) so memory stays bounded.
+CHUNK_KEEP_BYTES = 8 << 20
 #: How much of a non-MCAP file is examined to decide whether it is a raw capture.
 SNIFF_BYTES = 64 << 10
+#: Host times at or above this are no times (MCAP times are u64, host times int64).
+TIME_LIMIT = 1 << 63
+#: Problems of one kind described in words (the count is always exact).
+MAX_NOTES = 3
 
 _RECORD_HEAD = struct.Struct("<BQ")
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
+_CHUNK_HEAD = struct.Struct("<QQQI")  # start time, end time, uncompressed size, crc
 _FOOTER_SIZE = _RECORD_HEAD.size + 20  # opcode+length, then summary_start, offset_start, crc
 _VALID_OPCODES = frozenset(int(op) for op in Opcode)
+_MESSAGE = int(Opcode.MESSAGE)
+_PIECE_RECORD = PIECE_BYTES + _MESSAGE_HEAD.size  # longest message record passed on whole
+_COMPRESSIONS = ("", "none", "zstd", "lz4")
 
 #: Magic numbers of files people pick by mistake, so the error can name them.
 _FOREIGN_MAGICS: tuple[tuple[bytes, str], ...] = (
@@ -109,6 +133,126 @@ def app_version() -> str:
 # -- writing --------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True, slots=True)
+class RecordingLimits:
+    """What one recording may take, so that a flooding peer cannot fill the disk.
+
+    A bike at 1000 samples/s and 921600 baud sends 32 kB/s; the defaults sit
+    far above that.  Beyond a limit the raw reads are not written (counted in
+    ``RecordingWriter.capped_bytes``); decoding and the live view are not
+    affected.  Writing resumes by itself when the rate falls or space frees.
+
+    - ``max_rate_bytes_per_s`` averaged over the last ``rate_window_s``;
+    - ``max_session_bytes`` of raw reads in the whole recording;
+    - free space kept on the disk: the smaller of ``min_free_bytes`` and
+      ``min_free_fraction`` of the disk's size (a small SD card keeps 5 %,
+      a big disk 1 GB).
+    """
+
+    max_rate_bytes_per_s: float = 2_000_000.0
+    rate_window_s: float = 10.0
+    max_session_bytes: int = 4_000_000_000
+    min_free_bytes: int = 1_000_000_000
+    min_free_fraction: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not self.max_rate_bytes_per_s > 0 or not self.rate_window_s > 0:
+            raise ValueError("max_rate_bytes_per_s and rate_window_s must be positive")
+        if self.max_session_bytes <= 0 or self.min_free_bytes < 0:
+            raise ValueError("max_session_bytes must be positive, min_free_bytes not negative")
+        if not 0 <= self.min_free_fraction < 1:
+            raise ValueError("min_free_fraction must be in [0, 1)")
+
+    def headroom_bytes(self, disk_bytes: int) -> int:
+        """Free space to keep on a disk of ``disk_bytes``."""
+        return min(self.min_free_bytes, int(disk_bytes * self.min_free_fraction))
+
+
+DEFAULT_LIMITS = RecordingLimits()
+#: How often the free space is looked at (at most), and after how many bytes at least.
+_FREE_CHECK_S = 0.5
+_FREE_CHECK_BYTES = 8 << 20
+_RATE_SLOTS = 100  # the rate window in slots
+
+
+class _Budget:
+    """Applies :class:`RecordingLimits` to raw writes; says why when it refuses."""
+
+    def __init__(self, limits: RecordingLimits, folder: Path) -> None:
+        self.limits = limits
+        self.folder = folder
+        self._slot_ns = max(1, int(limits.rate_window_s * 1e9 / _RATE_SLOTS))
+        self._slots: collections.deque[list[int]] = collections.deque()
+        self._window_bytes = 0
+        self.session_bytes = 0
+        self._free_checked_ns = -(1 << 62)
+        self._since_free_check = 0
+        self._free_ok = True
+        self.free_bytes: int | None = None
+
+    def refuse(self, n: int, now_ns: int) -> str | None:
+        """``None`` if ``n`` more bytes may be written now (and count them), else the reason."""
+        lim = self.limits
+        slot = now_ns // self._slot_ns
+        while self._slots and self._slots[0][0] <= slot - _RATE_SLOTS:
+            self._window_bytes -= self._slots.popleft()[1]
+        if self.session_bytes + n > lim.max_session_bytes:
+            return "session_size"
+        if self._window_bytes + n > lim.max_rate_bytes_per_s * lim.rate_window_s:
+            return "rate"
+        if not self._free_space_ok(n, now_ns):
+            return "free_space"
+        if self._slots and self._slots[-1][0] == slot:
+            self._slots[-1][1] += n
+        else:
+            self._slots.append([slot, n])
+        self._window_bytes += n
+        self.session_bytes += n
+        self._since_free_check += n
+        return None
+
+    def _free_space_ok(self, n: int, now_ns: int) -> bool:
+        if self.limits.min_free_bytes == 0 or self.limits.min_free_fraction == 0:
+            return True
+        if (now_ns - self._free_checked_ns >= _FREE_CHECK_S * 1e9
+                or self._since_free_check + n >= _FREE_CHECK_BYTES or not self._free_ok):
+            if not self._free_ok and now_ns - self._free_checked_ns < _FREE_CHECK_S * 1e9:
+                return False  # refused recently: look again later, not at every read
+            self._free_checked_ns = now_ns
+            self._since_free_check = 0
+            try:
+                st = os.statvfs(self.folder)
+            except (OSError, AttributeError):  # no statvfs (Windows) or the folder is gone
+                return True
+            self.free_bytes = st.f_bavail * st.f_frsize
+            headroom = self.limits.headroom_bytes(st.f_blocks * st.f_frsize)
+            self._free_ok = self.free_bytes - n >= headroom
+        return self._free_ok
+
+    def describe(self, reason: str) -> str:
+        lim = self.limits
+        if reason == "rate":
+            what = (f"the link sent more than {lim.max_rate_bytes_per_s / 1e6:g} MB/s over "
+                    f"{lim.rate_window_s:g} s (a flooding peer?)")
+        elif reason == "session_size":
+            what = f"the recording reached its limit of {lim.max_session_bytes / 1e9:g} GB"
+        else:
+            free = "" if self.free_bytes is None else f" ({self.free_bytes / 1e9:.2f} GB free)"
+            what = f"the disk is nearly full{free}"
+        return f"{what}: reads beyond it are not recorded, decoding goes on"
+
+
+def _open_exclusive(path: Path) -> BinaryIO:
+    """Create ``path`` for writing; never overwrites (``O_EXCL``).  A seam for tests."""
+    return open(path, "xb")
+
+
+def _disk_message(path: Path, exc: OSError) -> str:
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"the disk is full writing {path}: free some space or record elsewhere (--record DIR)"
+    return f"cannot write {path}: {exc.strerror or exc}"
+
+
 class RecordingWriter:
     """Thread-safe, crash-safe MCAP writer for one live session.
 
@@ -117,10 +261,20 @@ class RecordingWriter:
     ``start_wall_ns``, ``start_mono_ns`` and ``start_time_utc``.  Values are
     strings (others are converted with ``str``).
 
-    The file is created exclusively: an existing file is never overwritten.
-    A background thread flushes and fsyncs every ``flush_interval_s`` when
+    The file is created exclusively: an existing file is never overwritten,
+    and a file that cannot be created or started is not left behind.  A
+    background thread flushes and fsyncs every ``flush_interval_s`` when
     something new was written; the fsync runs outside the write lock, so a
     slow disk does not hold up the reader thread.
+
+    When the disk fails (full, removed) the writer says so once (``error``,
+    one log line, and a ``recording_failed`` event if that can still be
+    written), stops writing and never raises from ``write_raw``/
+    ``write_event``/``close`` for it; what was flushed before stays
+    readable.  ``limits`` cap what raw reads may take (:class:`RecordingLimits`);
+    ``None`` (the default here, for offline writers such as the simulator, whose
+    reads come faster than any link) records everything.  :func:`create_recording`,
+    which live sessions use, applies :data:`DEFAULT_LIMITS`.
     """
 
     def __init__(
@@ -129,11 +283,12 @@ class RecordingWriter:
         *,
         metadata: Mapping[str, object],
         flush_interval_s: float = FLUSH_INTERVAL_S,
+        limits: RecordingLimits | None = None,
     ) -> None:
         self.path = Path(path)
         self.flush_interval_s = flush_interval_s
         try:
-            self._file = open(self.path, "xb")  # noqa: SIM115 (closed in close())
+            self._file = _open_exclusive(self.path)
         except FileExistsError:
             raise RecordingError(
                 f"{self.path} already exists: recordings are never overwritten, pick another name"
@@ -148,7 +303,6 @@ class RecordingWriter:
             ) from None
         except OSError as exc:
             raise RecordingError(f"cannot create {self.path}: {exc.strerror or exc}") from None
-        self._fileno = self._file.fileno()
         self._lock = threading.Lock()  # guards the MCAP writer and the file object
         self._sync_lock = threading.Lock()  # one fsync at a time; close waits for it
         self._closed = False
@@ -156,9 +310,17 @@ class RecordingWriter:
         self.raw_messages = 0
         self.raw_bytes = 0
         self.events = 0
+        self.error: str | None = None  # why writing stopped (disk full, ...), once set
+        self.failed_bytes = 0  # raw bytes not written because writing had stopped
+        self.capped: str | None = None  # the first limit that refused reads, in words
+        self.capped_bytes = 0  # raw bytes not written because of a limit
+        self.capped_chunks = 0
+        self._cap_reasons: set[str] = set()
+        self._capping: str | None = None  # the limit refusing reads right now
+        self._budget: _Budget | None = None if limits is None else _Budget(limits, self.path.parent)
         self.start_mono_ns = time.monotonic_ns()
         self.start_wall_ns = time.time_ns()
-        meta = {str(k): str(v) for k, v in metadata.items()}
+        meta = {scrub(str(k)): scrub(str(v)) for k, v in metadata.items()}
         meta.setdefault("app_version", app_version())
         meta.update(
             format=FORMAT,
@@ -168,17 +330,31 @@ class RecordingWriter:
         )
         self.metadata = meta
         try:
+            self._fileno = self._file.fileno()
             self._start_file(meta)
-        except OSError as exc:
-            self._file.close()
-            raise RecordingError(f"cannot write {self.path}: {exc.strerror or exc}") from None
-        self._dirty = True
-        self.flush()
+            self._file.flush()
+            os.fsync(self._fileno)
+        except (OSError, ValueError) as exc:
+            with contextlib.suppress(OSError, ValueError):
+                self._file.close()
+            with contextlib.suppress(OSError):
+                self.path.unlink()  # no empty or half-started recording is left behind
+            text = _disk_message(self.path, exc) if isinstance(exc, OSError) else str(exc)
+            raise RecordingError(text) from None
         self._stop_flusher = threading.Event()
         self._flusher = threading.Thread(
             target=self._flush_loop, name=f"recording-flush {self.path.name}", daemon=True
         )
         self._flusher.start()
+
+    @property
+    def limits(self) -> RecordingLimits | None:
+        return None if self._budget is None else self._budget.limits
+
+    def set_limits(self, limits: RecordingLimits | None) -> None:
+        """Apply other limits (``None``: none) from now on; the counts start afresh."""
+        with self._lock:
+            self._budget = None if limits is None else _Budget(limits, self.path.parent)
 
     def _start_file(self, meta: dict[str, str]) -> None:
         # Unchunked and uncompressed: every record reaches the file as soon as it is
@@ -189,6 +365,7 @@ class RecordingWriter:
             compression=CompressionType.NONE,
             use_chunking=False,
             index_types=IndexType.ALL,
+            enable_data_crcs=True,
         )
         self._mcap.start(profile=PROFILE, library=f"ebike-viz {meta['app_version']}")
         schema_id = self._mcap.register_schema(
@@ -210,54 +387,127 @@ class RecordingWriter:
         self._mcap.add_metadata(METADATA_NAME, meta)
 
     def write_raw(self, host_mono_ns: int, host_wall_ns: int, data: bytes) -> None:
-        """One read, bytes exactly as returned, with the host clocks of the read."""
+        """One read, bytes exactly as returned, with the host clocks of the read.
+
+        Raises :class:`RecordingError` only if the writer was closed; a failed disk or
+        a limit drops the read (counted) instead.
+        """
+        n = len(data)
+        notice: str | None = None
         with self._lock:
             self._check_open()
-            self._mcap.add_message(
-                self._raw_channel,
-                log_time=host_wall_ns,
-                publish_time=host_mono_ns,
-                data=bytes(data),
-                sequence=self.raw_messages & 0xFFFFFFFF,
-            )
+            if self.error is not None:
+                self.failed_bytes += n
+                return
+            budget = self._budget
+            refused = None if budget is None else budget.refuse(n, time.monotonic_ns())
+            if budget is not None and refused is not None:
+                self.capped_bytes += n
+                self.capped_chunks += 1
+                if self._capping is None:
+                    self._capping = refused
+                    if refused not in self._cap_reasons:  # say it once per limit
+                        self._cap_reasons.add(refused)
+                        notice = budget.describe(refused)
+                        self.capped = self.capped or notice
+                        self._write_event_locked(time.time_ns(), time.monotonic_ns(),
+                                                 "recording_capped",
+                                                 {"reason": refused, "text": notice})
+                return
+            if self._capping is not None:
+                self._capping = None
+                self._write_event_locked(time.time_ns(), time.monotonic_ns(),
+                                         "recording_resumed", {"capped_bytes": self.capped_bytes})
+            try:
+                self._mcap.add_message(
+                    self._raw_channel,
+                    log_time=_u64(host_wall_ns),
+                    publish_time=_u64(host_mono_ns),
+                    data=bytes(data),
+                    sequence=self.raw_messages & 0xFFFFFFFF,
+                )
+            except OSError as exc:
+                self._fail_locked(exc)
+                self.failed_bytes += n
+                return
             self.raw_messages += 1
-            self.raw_bytes += len(data)
+            self.raw_bytes += n
             self._dirty = True
+        if notice is not None:  # outside the lock: logging may be slow
+            log.warning("recording %s capped: %s", self.path.name, notice)
 
     def write_event(
         self, host_wall_ns: int, kind: str, *, host_mono_ns: int | None = None, **fields: Any
     ) -> None:
         """One event as JSON ``{"kind": kind, **fields}``; ``publish_time`` = host monotonic ns."""
         mono = time.monotonic_ns() if host_mono_ns is None else host_mono_ns
-        payload = json.dumps({"kind": str(kind), **fields}, default=str).encode()
         with self._lock:
             self._check_open()
+            self._write_event_locked(host_wall_ns, mono, kind, fields)
+
+    def _write_event_locked(self, wall_ns: int, mono_ns: int, kind: str,
+                            fields: Mapping[str, Any]) -> None:
+        if self.error is not None:
+            return
+        payload = json.dumps(scrub_value({"kind": str(kind), **fields}), default=str).encode()
+        try:
             self._mcap.add_message(
                 self._events_channel,
-                log_time=host_wall_ns,
-                publish_time=mono,
+                log_time=_u64(wall_ns),
+                publish_time=_u64(mono_ns),
                 data=payload,
                 sequence=self.events & 0xFFFFFFFF,
             )
-            self.events += 1
-            self._dirty = True
+        except OSError as exc:
+            self._fail_locked(exc)
+            return
+        self.events += 1
+        self._dirty = True
 
     def note(self, text: str, **fields: Any) -> None:
         """Convenience: a ``note`` event stamped now."""
         self.write_event(time.time_ns(), "note", text=text, **fields)
 
     def flush(self) -> None:
-        """Push everything written so far to the disk (flush + fsync) now."""
+        """Push everything written so far to the disk (flush + fsync) now.
+
+        A disk failure stops the recording (see ``error``); it is not raised.
+        """
         with self._sync_lock:
             with self._lock:
-                if self._closed:
+                if self._closed or self.error is not None:
                     return
-                self._file.flush()
+                try:
+                    self._file.flush()
+                except OSError as exc:
+                    self._fail_locked(exc)
+                    return
                 self._dirty = False
-            os.fsync(self._fileno)
+            try:
+                os.fsync(self._fileno)
+            except OSError as exc:
+                with self._lock:
+                    self._fail_locked(exc)
+
+    def _fail_locked(self, exc: OSError) -> None:
+        """The disk refused a write: say so once, try to record why, stop writing."""
+        if self.error is not None:
+            return
+        self.error = _disk_message(self.path, exc)
+        log.error("recording stopped: %s", self.error)
+        # If there is still room for a few bytes, the file itself says why it ends.
+        payload = json.dumps({"kind": "recording_failed", "reason": self.error}).encode()
+        with contextlib.suppress(OSError, ValueError):
+            self._mcap.add_message(self._events_channel, log_time=time.time_ns(),
+                                   publish_time=time.monotonic_ns(), data=payload,
+                                   sequence=self.events & 0xFFFFFFFF)
+            self._file.flush()
 
     def close(self) -> None:
-        """Write the summary and footer, fsync and close; safe to call twice."""
+        """Write the summary and footer, fsync and close; safe to call twice.
+
+        After a disk failure the file is closed as it is (readable up to the failure).
+        """
         flusher = getattr(self, "_flusher", None)
         if flusher is not None:
             self._stop_flusher.set()
@@ -268,15 +518,24 @@ class RecordingWriter:
                 return
             self._closed = True
             try:
-                self._mcap.finish()
-                self._file.flush()
-                os.fsync(self._fileno)
+                if self.error is None:
+                    self._mcap.finish()
+                    self._file.flush()
+                    os.fsync(self._fileno)
+            except OSError as exc:
+                self._fail_locked(exc)
             finally:
-                self._file.close()
+                with contextlib.suppress(OSError):
+                    self._file.close()
 
     @property
     def closed(self) -> bool:
         return self._closed
+
+    @property
+    def skipped_bytes(self) -> int:
+        """Raw bytes handed to this writer that are not in the file (limits + failure)."""
+        return self.capped_bytes + self.failed_bytes
 
     def __enter__(self) -> RecordingWriter:
         return self
@@ -290,12 +549,15 @@ class RecordingWriter:
 
     def _flush_loop(self) -> None:
         while not self._stop_flusher.wait(self.flush_interval_s):
-            if not self._dirty:
-                continue
-            try:
+            if self.error is not None:
+                return  # said once; nothing more will be written
+            if self._dirty:
                 self.flush()
-            except OSError as exc:  # disk trouble: say so, keep trying
-                log.error("flushing %s failed: %s", self.path, exc)
+
+
+def _u64(t: int) -> int:
+    """A host time for an MCAP u64 field (an unknown time, -1, is written as 0)."""
+    return t if 0 <= t < TIME_LIMIT else 0
 
 
 def default_recording_path(
@@ -319,12 +581,17 @@ def create_recording(
     prefix: str = "ride",
     now: dt.datetime | None = None,
     flush_interval_s: float = FLUSH_INTERVAL_S,
+    limits: RecordingLimits | None = DEFAULT_LIMITS,
 ) -> RecordingWriter:
-    """A new :class:`RecordingWriter` under the default name; never overwrites, even racing."""
+    """A new :class:`RecordingWriter` under the default name; never overwrites, even racing.
+
+    This is what live sessions use, so it applies :data:`DEFAULT_LIMITS` unless told otherwise.
+    """
     for _ in range(1000):
         path = default_recording_path(folder, prefix=prefix, now=now)
         try:
-            return RecordingWriter(path, metadata=metadata, flush_interval_s=flush_interval_s)
+            return RecordingWriter(path, metadata=metadata, flush_interval_s=flush_interval_s,
+                                   limits=limits)
         except RecordingError:
             if not path.exists():
                 raise
@@ -346,12 +613,12 @@ class Integrity(StrEnum):
     CLEAN = "clean"  # closed properly: summary and footer present
     UNFINISHED = "unfinished"  # no summary/footer (killed, power cut): read by linear scan
     TRUNCATED = "truncated"  # the last record is cut short; it was dropped
-    DAMAGED = "damaged"  # bytes that are no MCAP record (e.g. zeros after a power cut); scan stopped there
+    DAMAGED = "damaged"  # bytes that are no MCAP record, or parts skipped (see Source.skipped)
 
 
 @dataclass(frozen=True, slots=True)
 class RecordedEvent:
-    """One event from the recording's events channel."""
+    """One event from the recording's events channel (strings scrubbed of lone surrogates)."""
 
     host_wall_ns: int
     host_mono_ns: int
@@ -386,6 +653,15 @@ class Block:
         return np.fromiter((c.host_wall_ns for c in self.chunks), np.int64, len(self.chunks))
 
 
+#: What :attr:`Source.skipped` counts, in words for the notes.
+_SKIPPED_WORDS = {
+    "chunks": "chunks skipped",
+    "events": "unreadable events skipped",
+    "records": "malformed records skipped",
+    "times": "host times out of range (read as unknown)",
+}
+
+
 @dataclass
 class Source:
     """A recording or raw capture opened for replay (see :func:`open_source`).
@@ -393,6 +669,8 @@ class Source:
     ``integrity`` is known for certain once ``iter_blocks()`` has run to the
     end; before that an unclosed MCAP file shows ``UNFINISHED`` and
     ``TRUNCATED``/``DAMAGED`` appear only when the scan reaches the damage.
+    ``skipped`` counts what a scan could not use (chunks, events, records,
+    host times); ``notes`` says all of it in sentences.
     """
 
     path: Path
@@ -401,18 +679,42 @@ class Source:
     metadata: dict[str, str] = field(default_factory=dict)
     closed_cleanly: bool = True
     integrity: Integrity = Integrity.CLEAN
-    damage: str | None = None  # what the scan found at the end, in words
+    damage: str | None = None  # what the scan found, in words (end of data and skipped parts)
     damage_offset: int | None = None  # file offset where the readable data ends
     other_metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     library: str = ""
     block_bytes: int = BLOCK_BYTES
+    skipped: dict[str, int] = field(default_factory=dict)
+    topics: dict[str, str] = field(default_factory=dict)  # topic -> message encoding, seen so far
+    has_raw_channel: bool | None = None  # None until a scan (or telemetry_problem) looked
+    _skip_notes: dict[str, list[str]] = field(default_factory=dict, repr=False)
+    _end_damage: str | None = field(default=None, repr=False)
 
     @property
     def recovered(self) -> bool:
         """The file was not closed cleanly; what it holds was recovered by a linear scan."""
         return self.kind is SourceKind.MCAP and not self.closed_cleanly
 
+    @property
+    def notes(self) -> list[str]:
+        """What the last scan skipped or found at the end, one sentence each."""
+        out = [self._skipped_sentence(kind) for kind in _SKIPPED_WORDS if self.skipped.get(kind)]
+        if self._end_damage:
+            out.append(self._end_damage)
+        return out
+
+    def _skipped_sentence(self, kind: str) -> str:
+        n = self.skipped[kind]
+        details = self._skip_notes.get(kind, [])
+        text = f"{n} {_SKIPPED_WORDS[kind]}"
+        if details:
+            text += " (" + "; ".join(details) + (", ..." if n > len(details) else "") + ")"
+        return text + ", the rest was read"
+
     def iter_blocks(self) -> Iterator[Block]:
+        """The file in blocks.  A read error ends it with :class:`RecordingError` (one line
+        naming the file), after the blocks read before it."""
+        self.skipped, self._skip_notes, self._end_damage = {}, {}, None
         if self.kind is SourceKind.RAW:
             return self._raw_blocks()
         return self._mcap_blocks()
@@ -430,79 +732,126 @@ class Source:
         """The whole byte stream at once (for tests and small files)."""
         return b"".join(c.data for c in self.chunks())
 
+    def _count(self, kind: str, detail: str | None = None) -> None:
+        self.skipped[kind] = self.skipped.get(kind, 0) + 1
+        if detail is not None:
+            notes = self._skip_notes.setdefault(kind, [])
+            if len(notes) < MAX_NOTES:
+                notes.append(detail)
+
+    def _settle(self, end_damage: tuple[Integrity, str] | None) -> None:
+        """After a scan: integrity and damage from what it found."""
+        if end_damage is not None:
+            self.integrity, self._end_damage = end_damage
+        elif self.skipped.get("chunks") or self.skipped.get("records") or self.skipped.get(
+                "events"):
+            self.integrity = Integrity.DAMAGED
+        notes = self.notes
+        self.damage = "; ".join(notes) if notes else None
+        if self.damage:
+            log.info("%s: %s", self.path, self.damage)  # the caller tells the user
+
     # -- raw captures -------------------------------------------------------------------
 
     def _raw_blocks(self) -> Iterator[Block]:
         with _open_for_reading(self.path) as f:
             offset = 0
-            while data := f.read(self.block_bytes):
+            while True:
+                try:
+                    data = f.read(self.block_bytes)
+                except OSError as exc:
+                    self._read_failed(exc, offset)
+                if not data:
+                    return
                 yield Block([RawChunk(-1, -1, data)], [], offset, offset + len(data))
                 offset += len(data)
+
+    def _read_failed(self, exc: OSError, offset: int) -> None:
+        text = _read_error_text(self.path, exc, offset)
+        self._settle((Integrity.DAMAGED, text))
+        self.damage_offset = offset
+        raise RecordingError(text) from None
 
     # -- MCAP ------------------------------------------------------------------------------
 
     def _mcap_blocks(self) -> Iterator[Block]:
         state = _ScanState()
         start = len(MCAP_MAGIC)
-        scanner = _RecordScanner(self.path, self.size_bytes, self.block_bytes)
-        damage: tuple[Integrity, str] | None = None
-        for offset, opcode, body in scanner:
+        scanner = _RecordScanner(self.path, self.size_bytes, self.block_bytes, self)
+        records = iter(scanner)
+        while True:
+            try:
+                item = next(records, None)
+            except RecordingError:  # a read error: hand on what was read, then say it
+                if state.chunks or state.events:
+                    yield Block(state.chunks, state.events, start, scanner.position)
+                self._settle((Integrity.DAMAGED, scanner.read_error or "read error"))
+                self.damage_offset = scanner.position
+                raise
+            if item is None:
+                break
+            offset, opcode, body = item
             if opcode in (Opcode.DATA_END, Opcode.FOOTER):
                 break
             try:
                 self._take(opcode, body, state)
-            except (McapError, RecordingError, ValueError, struct.error) as exc:
-                damage = (Integrity.DAMAGED, f"unreadable record at byte {offset} ({exc}); kept everything before it")
-                break
-            if scanner.position - start >= self.block_bytes:
+            except (ValueError, struct.error) as exc:
+                self._count("records", f"byte {offset}: {exc}")
+            if (scanner.position - start >= self.block_bytes or state.n_bytes >= self.block_bytes
+                    or len(state.chunks) >= BLOCK_READS):
                 yield Block(state.chunks, state.events, start, scanner.position)
-                state.chunks, state.events, start = [], [], scanner.position
-        end = scanner.position if damage is None else offset
+                state.chunks, state.events, state.n_bytes = [], [], 0
+                start = scanner.position
+        end = scanner.position
         if state.chunks or state.events:
             yield Block(state.chunks, state.events, start, end)
-        damage = damage or scanner.damage
-        if damage is not None:
-            self.integrity, self.damage = damage
+        self.has_raw_channel = bool(state.raw_channels)
+        self._settle(scanner.damage)
+        if scanner.damage is not None:
             self.damage_offset = end
-            log.info("%s: %s", self.path, self.damage)  # the caller tells the user (Source.damage)
 
     def _take(self, opcode: int, body: bytes, state: _ScanState) -> None:
         """Add one record's content to ``state``."""
         if opcode == Opcode.MESSAGE:
             channel_id, _seq, log_time, publish_time = _MESSAGE_HEAD.unpack_from(body)
             if channel_id in state.raw_channels:
-                state.chunks.append(RawChunk(publish_time, log_time, body[_MESSAGE_HEAD.size :]))
+                if log_time >= TIME_LIMIT or publish_time >= TIME_LIMIT:
+                    log_time, publish_time = self._unknown_times(log_time, publish_time)
+                data = body[_MESSAGE_HEAD.size :]
+                state.chunks.append(RawChunk(publish_time, log_time, data))
+                state.n_bytes += len(data)
             elif channel_id in state.event_channels:
-                state.events.append(_decode_event(log_time, publish_time, body[_MESSAGE_HEAD.size :]))
+                if log_time >= TIME_LIMIT or publish_time >= TIME_LIMIT:
+                    log_time, publish_time = self._unknown_times(log_time, publish_time)
+                event = _decode_event(log_time, publish_time, body[_MESSAGE_HEAD.size :])
+                if event is None:
+                    self._count("events", f"at {log_time} ns: nested too deeply to read")
+                else:
+                    state.events.append(event)
         elif opcode == Opcode.CHANNEL:
-            self._note_channel(_parse(Channel, body), state)
+            channel_id, topic, encoding = _parse_channel(body)
+            self.topics.setdefault(printable(topic)[:200], printable(encoding)[:200])
+            state.raw_channels.discard(channel_id)
+            state.event_channels.discard(channel_id)
+            if topic == RAW_TOPIC:
+                state.raw_channels.add(channel_id)
+            elif topic == EVENTS_TOPIC and encoding == EVENTS_ENCODING:
+                state.event_channels.add(channel_id)
         elif opcode == Opcode.METADATA:
-            self._note_metadata(_parse(Metadata, body))
-        elif opcode == Opcode.CHUNK:
-            # Not written by this module; other MCAP tools (e.g. `mcap convert`) chunk.
-            for record in breakup_chunk(_parse(Chunk, body)):
-                if isinstance(record, Channel):
-                    self._note_channel(record, state)
-                elif isinstance(record, McapMessage):
-                    if record.channel_id in state.raw_channels:
-                        state.chunks.append(RawChunk(record.publish_time, record.log_time, record.data))
-                    elif record.channel_id in state.event_channels:
-                        state.events.append(
-                            _decode_event(record.log_time, record.publish_time, record.data)
-                        )
+            self._note_metadata(*_parse_metadata(body))
+        elif opcode == Opcode.HEADER:
+            self.library = _parse_header(body)
 
-    @staticmethod
-    def _note_channel(channel: Channel, state: _ScanState) -> None:
-        if channel.topic == RAW_TOPIC:
-            state.raw_channels.add(channel.id)
-        elif channel.topic == EVENTS_TOPIC and channel.message_encoding == EVENTS_ENCODING:
-            state.event_channels.add(channel.id)
+    def _unknown_times(self, log_time: int, publish_time: int) -> tuple[int, int]:
+        self._count("times", None)
+        return (log_time if log_time < TIME_LIMIT else -1,
+                publish_time if publish_time < TIME_LIMIT else -1)
 
-    def _note_metadata(self, record: Metadata) -> None:
-        if record.name == METADATA_NAME:
-            self.metadata.update(record.metadata)
+    def _note_metadata(self, name: str, values: dict[str, str]) -> None:
+        if name == METADATA_NAME:
+            self.metadata.update(values)
         else:
-            self.other_metadata[record.name] = dict(record.metadata)
+            self.other_metadata[name] = values
 
 
 @dataclass
@@ -511,21 +860,76 @@ class _ScanState:
     event_channels: set[int] = field(default_factory=set)
     chunks: list[RawChunk] = field(default_factory=list)
     events: list[RecordedEvent] = field(default_factory=list)
+    n_bytes: int = 0
+
+
+def telemetry_problem(source: Source) -> str | None:
+    """Why ``source`` can hold no telemetry at all, as one line, or ``None``.
+
+    Today that is an MCAP file without the ``/serial/raw`` channel of a
+    recording (another tool's file).  Looks at the channels only (stops at the
+    first raw channel), unless a full scan already did.
+    """
+    if source.kind is not SourceKind.MCAP:
+        return None
+    if source.has_raw_channel is None:
+        source.has_raw_channel = _find_raw_channel(source)
+    if source.has_raw_channel:
+        return None
+    topics = sorted(source.topics)
+    if topics:
+        shown = ", ".join(topics[:5]) + (f" and {len(topics) - 5} more" if len(topics) > 5 else "")
+        what = f"its channels are {shown}"
+    else:
+        what = "it has no channels"
+    return (f"{source.path} is an MCAP file but not a bike recording: no {RAW_TOPIC} channel "
+            f"({what}); pass an ebike-viz recording or a .bin raw capture")
+
+
+def require_telemetry(source: Source) -> None:
+    """Raise :class:`RecordingError` with :func:`telemetry_problem`'s line, if there is one."""
+    problem = telemetry_problem(source)
+    if problem is not None:
+        raise RecordingError(problem)
+
+
+def _find_raw_channel(source: Source) -> bool:
+    probe = Source(source.path, source.kind, source.size_bytes, block_bytes=source.block_bytes)
+    scanner = _RecordScanner(source.path, source.size_bytes, 1 << 16, probe)
+    state = _ScanState()
+    try:
+        for _offset, opcode, body in scanner:
+            if opcode == Opcode.CHANNEL:
+                with contextlib.suppress(ValueError, struct.error):
+                    probe._take(opcode, body, state)
+                if state.raw_channels:
+                    break
+            elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
+                break
+    except RecordingError:
+        pass  # a read error: the replay itself reports it
+    source.topics.update(probe.topics)
+    return bool(state.raw_channels)
 
 
 def open_source(path: str | os.PathLike[str], *, block_bytes: int = BLOCK_BYTES) -> Source:
     """Open a recording (``.mcap``) or a raw capture (``.bin``, or any plain byte stream).
 
     Raises :class:`RecordingError` with a one-line message for a missing or
-    unreadable path, an empty file, and a file that is neither MCAP nor
-    looks like the bike's byte stream (a PNG, only zeros, no frame
-    delimiters).  A cut or unclosed MCAP file is not an error: it is read up
-    to the damage and flagged (:attr:`Source.integrity`).
+    unreadable path, something that is not a regular file (a device, a
+    pipe: reading those would never end), an empty file, and a file that is
+    neither MCAP nor looks like the bike's byte stream (a PNG, only zeros, no
+    frame delimiters).  A cut or unclosed MCAP file is not an error: it is
+    read up to the damage and flagged (:attr:`Source.integrity`).
     """
     p = Path(path)
+    _check_regular_file(p)
     with _open_for_reading(p) as f:
-        size = os.fstat(f.fileno()).st_size
-        head = f.read(SNIFF_BYTES)
+        try:
+            size = os.fstat(f.fileno()).st_size
+            head = f.read(SNIFF_BYTES)
+        except OSError as exc:
+            raise RecordingError(_read_error_text(p, exc, 0)) from None
         if not head:
             raise RecordingError(f"{p} is empty (0 bytes): nothing was recorded in it, pick another file")
         if head.startswith(MCAP_MAGIC):
@@ -543,20 +947,50 @@ def open_source(path: str | os.PathLike[str], *, block_bytes: int = BLOCK_BYTES)
     return Source(p, SourceKind.RAW, size, block_bytes=block_bytes)
 
 
-def _open_mcap(p: Path, f: io.BufferedReader, size: int, block_bytes: int) -> Source:
+def _check_regular_file(p: Path) -> None:
+    try:
+        mode = os.stat(p).st_mode
+    except FileNotFoundError:
+        raise RecordingError(f"no such file: {p}") from None
+    except OSError:
+        return  # the open below says what is wrong
+    if stat.S_ISREG(mode) or stat.S_ISDIR(mode):
+        return
+    if stat.S_ISCHR(mode):
+        what = "a character device"
+        fix = f"to read a port use `ebike-viz live --port {p}`"
+    elif stat.S_ISFIFO(mode):
+        what = "a named pipe (FIFO)"
+        fix = f"save the stream to a file first (cat {p} > capture.bin) and replay that"
+    elif stat.S_ISBLK(mode):
+        what = "a block device (a disk)"
+        fix = "pass a recording or capture file"
+    elif stat.S_ISSOCK(mode):
+        what = "a socket"
+        fix = "to read a socket use `ebike-viz live --port socket://HOST:PORT`"
+    else:
+        what = "not a regular file"
+        fix = "pass a recording or capture file"
+    raise RecordingError(f"{p} is {what}, not a recording or raw capture; {fix}")
+
+
+def _open_mcap(p: Path, f: BinaryIO, size: int, block_bytes: int) -> Source:
     source = Source(p, SourceKind.MCAP, size, block_bytes=block_bytes)
-    source.closed_cleanly = _has_footer(f, size)
+    try:
+        source.closed_cleanly = _has_footer(f, size)
+    except OSError as exc:  # the end is unreadable: the scan reads what comes before it
+        log.info("%s: reading the footer failed: %s", p, exc)
+        source.closed_cleanly = False
     source.integrity = Integrity.CLEAN if source.closed_cleanly else Integrity.UNFINISHED
     # Header and session metadata come first; read them without scanning the whole file.
-    scanner = _RecordScanner(p, size, 1 << 16)
+    probe = Source(p, SourceKind.MCAP, size, block_bytes=block_bytes)
+    scanner = _RecordScanner(p, size, 1 << 16, probe)
     for _offset, opcode, body in scanner:
-        try:
+        with contextlib.suppress(ValueError, struct.error):
             if opcode == Opcode.HEADER:
-                source.library = _parse(Header, body).library
+                source.library = _parse_header(body)
             elif opcode == Opcode.METADATA:
-                source._note_metadata(_parse(Metadata, body))
-        except (McapError, RecordingError, ValueError, struct.error):
-            break  # the full scan in iter_blocks() reports the damage
+                source._note_metadata(*_parse_metadata(body))
         if opcode in (Opcode.MESSAGE, Opcode.CHUNK, Opcode.DATA_END, Opcode.FOOTER):
             break
         if scanner.position > 1 << 20:
@@ -564,29 +998,26 @@ def _open_mcap(p: Path, f: io.BufferedReader, size: int, block_bytes: int) -> So
     return source
 
 
-def _has_footer(f: io.BufferedReader, size: int) -> bool:
+def _has_footer(f: BinaryIO, size: int) -> bool:
     if size < 2 * len(MCAP_MAGIC) + _FOOTER_SIZE:
         return False
     f.seek(size - len(MCAP_MAGIC) - _FOOTER_SIZE)
     tail = f.read(_FOOTER_SIZE + len(MCAP_MAGIC))
+    if len(tail) < _FOOTER_SIZE + len(MCAP_MAGIC):
+        return False
     opcode, length = _RECORD_HEAD.unpack_from(tail)
     return opcode == Opcode.FOOTER and length == 20 and tail.endswith(MCAP_MAGIC)
 
 
-def _check_raw_capture(p: Path, f: io.BufferedReader, head: bytes, size: int) -> None:
+def _check_raw_capture(p: Path, f: BinaryIO, head: bytes, size: int) -> None:
     """Reject files that cannot be the bike's byte stream (see :func:`open_source`)."""
     window = head
-    if not any(window):
-        f.seek(0)
-        while block := f.read(1 << 20):
-            if any(block):
-                nz = next(i for i, b in enumerate(block) if b)
-                window = block[nz:][:SNIFF_BYTES]
-                break
-        else:
+    if head.count(0) == len(head):
+        window = _first_nonzero(p, f)
+        if window is None:
             raise RecordingError(
-                f"{p} contains only zero bytes ({size} bytes): it is not a recording or raw capture "
-                "(a disk or copy failure?)"
+                f"{p} contains only zero bytes ({size:,} bytes), no frames: it is not a "
+                "recording or raw capture (a disk or copy failure?)"
             )
     arr = np.frombuffer(window, np.uint8)
     zeros = np.flatnonzero(arr == 0)
@@ -602,10 +1033,45 @@ def _check_raw_capture(p: Path, f: io.BufferedReader, head: bytes, size: int) ->
     )
 
 
-@contextlib.contextmanager
-def _open_for_reading(p: Path) -> Iterator[io.BufferedReader]:
+def _first_nonzero(p: Path, f: BinaryIO) -> bytes | None:
+    """Up to ``SNIFF_BYTES`` from the first non-zero byte on, or None if all are zero.
+
+    Holes of a sparse file are skipped without reading them (``SEEK_DATA``), and
+    the bytes are compared in C, so a file of gigabytes of zeros ends promptly.
+    """
+    pos = 0
     try:
-        f = open(p, "rb")  # noqa: SIM115 (closed below)
+        while True:
+            if hasattr(os, "SEEK_DATA"):
+                try:
+                    pos = os.lseek(f.fileno(), pos, os.SEEK_DATA)
+                except OSError as exc:
+                    if exc.errno == errno.ENXIO:  # only a hole is left
+                        return None
+                    # EINVAL: this filesystem cannot tell; read the bytes
+            f.seek(pos)
+            block = f.read(4 << 20)
+            if not block:
+                return None
+            stripped = block.lstrip(b"\0")
+            if stripped:
+                start = pos + len(block) - len(stripped)
+                f.seek(start)
+                return f.read(SNIFF_BYTES)
+            pos += len(block)
+    except OSError as exc:
+        raise RecordingError(_read_error_text(p, exc, pos)) from None
+
+
+def _open_file(p: Path) -> BinaryIO:
+    """Open ``p`` for reading (a seam for tests that simulate failing disks)."""
+    return open(p, "rb")
+
+
+@contextlib.contextmanager
+def _open_for_reading(p: Path) -> Iterator[BinaryIO]:
+    try:
+        f = _open_file(p)
     except FileNotFoundError:
         raise RecordingError(f"no such file: {p}") from None
     except IsADirectoryError:
@@ -618,60 +1084,406 @@ def _open_for_reading(p: Path) -> Iterator[io.BufferedReader]:
         yield f
 
 
+def _read_error_text(p: Path, exc: OSError, offset: int) -> str:
+    return (f"read error in {p} at byte {offset:,}: {exc.strerror or exc}; "
+            "everything before it was used (copy the file off the failing disk and retry)")
+
+
+class _ChunkError(ValueError):
+    """A chunk that cannot be used (bad compression data, CRC, sizes)."""
+
+
+class _FileReader:
+    """Sequential reads of a file from an offset, in pieces of ``piece`` bytes.
+
+    Keeps a CRC-32 of every byte handed out (``crc``, for the data-section
+    CRC) and turns ``OSError`` into :class:`RecordingError`.
+    """
+
+    def __init__(self, f: BinaryIO, path: Path, start: int, piece: int, crc: int = 0) -> None:
+        self.f = f
+        self.path = path
+        self.piece = piece
+        self._buf = b""
+        self._i = 0
+        self._buf_start = start  # file offset of _buf[0]
+        self._file_pos = start  # file offset of the next byte to read from the OS
+        self._crc_base = crc  # CRC of the bytes before _buf_start
+        self.error: str | None = None
+
+    @property
+    def pos(self) -> int:
+        return self._buf_start + self._i
+
+    def crc_upto(self, offset: int) -> int:
+        """CRC-32 of the file from the reader's start up to ``offset`` (at most ``pos``,
+        at least the start of the current buffer: the head just read)."""
+        return zlib.crc32(memoryview(self._buf)[: offset - self._buf_start], self._crc_base)
+
+    def read(self, n: int) -> bytes:
+        """Up to ``n`` bytes (fewer only at the end of the file)."""
+        i = self._i
+        if i + n > len(self._buf):
+            self._fill(n)
+            i = self._i
+        out = self._buf[i : i + n]
+        self._i = i + len(out)
+        return out
+
+    def skip(self, n: int) -> int:
+        """Pass over ``n`` bytes (read, for the CRC); returns how many there were."""
+        done = 0
+        while done < n:
+            got = len(self.read(min(self.piece, n - done)))
+            if not got:
+                break
+            done += got
+        return done
+
+    def _fill(self, n: int) -> None:
+        keep = self._buf[self._i :]
+        self._crc_base = zlib.crc32(memoryview(self._buf)[: self._i], self._crc_base)
+        self._buf_start += self._i
+        parts = [keep]
+        have = len(keep)
+        while have < n:
+            try:
+                self.f.seek(self._file_pos)
+                data = self.f.read(max(self.piece, n - have))
+            except OSError as exc:
+                self._buf, self._i = b"".join(parts), 0
+                self.error = _read_error_text(self.path, exc, self._file_pos)
+                raise RecordingError(self.error) from None
+            if not data:
+                break
+            self._file_pos += len(data)
+            parts.append(data)
+            have += len(data)
+        self._buf = b"".join(parts) if len(parts) > 1 else keep
+        self._i = 0
+
+
+class _Limited:
+    """``read`` over the next ``n`` bytes of a :class:`_FileReader` (a chunk's records)."""
+
+    def __init__(self, reader: _FileReader, n: int) -> None:
+        self.reader = reader
+        self.left = n
+
+    def read(self, k: int = -1) -> bytes:
+        k = self.left if k < 0 else min(k, self.left)
+        out = self.reader.read(min(k, PIECE_BYTES)) if k else b""
+        self.left -= len(out)
+        return out
+
+    def finish(self) -> int:
+        """Pass over whatever is left; returns how many bytes were missing at the file's end."""
+        missing = self.left - self.reader.skip(self.left)
+        self.left = 0
+        return missing
+
+
+class _Pieces:
+    """``read(n)`` over an iterator of byte pieces (decompressed chunk content)."""
+
+    def __init__(self, pieces: Iterator[bytes]) -> None:
+        self._pieces = pieces
+        self._buf = b""
+        self._i = 0
+
+    def read(self, n: int) -> bytes:
+        if self._i + n <= len(self._buf):
+            out = self._buf[self._i : self._i + n]
+            self._i += n
+            return out
+        parts = [self._buf[self._i :]]
+        have = len(parts[0])
+        while have < n:
+            piece = next(self._pieces, b"")
+            if not piece:
+                break
+            parts.append(piece)
+            have += len(piece)
+        buf = b"".join(parts)
+        self._buf, self._i = buf, min(n, len(buf))
+        return buf[:n]
+
+
+def _decompressed(compression: str, compressed: _Limited | io.BytesIO, size: int) -> Iterator[bytes]:
+    """The decompressed content in pieces of at most ``PIECE_BYTES``; at most ``size`` bytes.
+
+    Raises :class:`_ChunkError` for data that does not decompress, or decompresses to
+    more or less than ``size``.
+    """
+    total = 0
+    try:
+        if compression in ("", "none"):
+            while piece := compressed.read(PIECE_BYTES):
+                total += len(piece)
+                if total > size:
+                    raise _ChunkError(f"holds more than the {size} bytes it declares")
+                yield piece
+        elif compression == "zstd":
+            reader = zstandard.ZstdDecompressor().stream_reader(
+                compressed, read_size=1 << 16, read_across_frames=True)
+            while piece := reader.read(PIECE_BYTES):
+                total += len(piece)
+                if total > size:
+                    raise _ChunkError(f"decompresses to more than the {size} bytes it declares")
+                yield piece
+        else:  # lz4 (frame format)
+            dec = lz4.frame.LZ4FrameDecompressor()
+            while not dec.eof:
+                if dec.needs_input:
+                    data = compressed.read(1 << 16)
+                    if not data:
+                        break
+                else:
+                    data = b""
+                piece = dec.decompress(data, max_length=PIECE_BYTES)
+                total += len(piece)
+                if total > size:
+                    raise _ChunkError(f"decompresses to more than the {size} bytes it declares")
+                if piece:
+                    yield piece
+    except _ChunkError:
+        raise
+    except (zstandard.ZstdError, RuntimeError, EOFError, ValueError) as exc:
+        # lz4 reports damaged frames as RuntimeError, zstd as ZstdError
+        raise _ChunkError(f"damaged {compression} data ({_first_line(exc)})") from None
+    if total != size:
+        raise _ChunkError(f"decompresses to {total} bytes, not the {size} it declares")
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return printable(lines[0])[:120] if lines else type(exc).__name__
+
+
+def _messages(read: Callable[[int], bytes], offset: int, length: int,
+              cut: Callable[[], None]) -> Iterator[tuple[int, int, bytes]]:
+    """One message record's body as one or more bodies of at most ``PIECE_BYTES`` of data,
+    each with the record's own head (channel, sequence, times)."""
+    if length <= _PIECE_RECORD:
+        body = read(length)
+        if len(body) < length:
+            cut()
+            return
+        yield offset, Opcode.MESSAGE, body
+        return
+    head = read(_MESSAGE_HEAD.size)
+    left = length - len(head)
+    if len(head) < _MESSAGE_HEAD.size:
+        cut()
+        return
+    while left:
+        piece = read(min(PIECE_BYTES, left))
+        if not piece:
+            cut()
+            return
+        left -= len(piece)
+        yield offset, Opcode.MESSAGE, head + piece
+
+
 class _RecordScanner:
     """Linear scan of MCAP records after the magic: yields ``(offset, opcode, body)``.
 
     Reads the file in pieces of ``read_bytes``; memory stays at one piece
-    plus one record.  Stops at the end of the file, at a record cut short or
-    at bytes that are no record, and says which in ``damage``.
-    ``position`` is the offset just after the last good record.
+    plus one record, and a message longer than ``PIECE_BYTES`` comes as
+    several bodies with the same head.  The records inside chunks are
+    yielded in place of the chunk (``offset`` is the chunk's); a chunk that
+    cannot be used is skipped and counted in ``source``.  Stops at the end of
+    the file, at a record cut short or at bytes that are no record, and says
+    which in ``damage``.  ``position`` is the offset just after the last good
+    record (or piece).
     """
 
-    def __init__(self, path: Path, size: int, read_bytes: int) -> None:
+    def __init__(self, path: Path, size: int, read_bytes: int, source: Source) -> None:
         self.path = path
         self.size = size
         self.read_bytes = max(read_bytes, 1 << 12)
+        self.source = source
         self.position = len(MCAP_MAGIC)
         self.damage: tuple[Integrity, str] | None = None
+        self.read_error: str | None = None
 
     def __iter__(self) -> Iterator[tuple[int, int, bytes]]:
         with _open_for_reading(self.path) as f:
-            f.seek(self.position)
-            buf = b""
-            pos = 0  # index in buf of the next record
-            head = _RECORD_HEAD.size
-            while True:
-                if len(buf) - pos < head:
-                    buf = buf[pos:] + f.read(self.read_bytes)
-                    pos = 0
-                    if len(buf) < head:
-                        if buf:
-                            self._cut(len(buf))
-                        return
-                opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
-                if (opcode not in _VALID_OPCODES and opcode < 0x80) or length > MAX_RECORD_BYTES:
-                    self.damage = (
-                        Integrity.DAMAGED,
-                        f"no valid MCAP record at byte {self.position} (opcode 0x{opcode:02x}, "
-                        f"length {length}); kept everything before it",
-                    )
+            r = _FileReader(f, self.path, self.position, self.read_bytes,
+                            zlib.crc32(MCAP_MAGIC))
+            try:
+                yield from self._records(f, r)
+            except RecordingError:
+                self.read_error = r.error
+                raise
+
+    def _records(self, f: BinaryIO, r: _FileReader) -> Iterator[tuple[int, int, bytes]]:
+        head_size = _RECORD_HEAD.size
+        while True:
+            offset = r.pos
+            head = r.read(head_size)
+            if len(head) < head_size:
+                if head:
+                    self._cut(len(head))
+                return
+            opcode, length = _RECORD_HEAD.unpack(head)
+            end = offset + head_size + length
+            if (opcode not in _VALID_OPCODES and opcode < 0x80) or (
+                    length > MAX_RECORD_BYTES and end > self.size):
+                self.damage = (
+                    Integrity.DAMAGED,
+                    f"no valid MCAP record at byte {offset} (opcode 0x{opcode:02x}, "
+                    f"length {length}); kept everything before it",
+                )
+                return
+            if end > self.size:
+                self._cut(self.size - offset)
+                return
+            if opcode == _MESSAGE and _MESSAGE_HEAD.size <= length <= _PIECE_RECORD:
+                body = r.read(length)  # the common case, kept short: one per read of a ride
+                if len(body) < length:
+                    self._cut(len(head) + len(body))
                     return
-                end = pos + head + length
-                if end > len(buf):
-                    buf = buf[pos:] + f.read(max(self.read_bytes, head + length - (len(buf) - pos)))
-                    pos = 0
-                    end = head + length
-                    if end > len(buf):
-                        self._cut(len(buf))
-                        return
-                body = buf[pos + head : end]
-                offset = self.position
-                pos = end
-                self.position += head + length
-                if opcode == Opcode.MESSAGE and length < _MESSAGE_HEAD.size:
-                    self.damage = (Integrity.DAMAGED, f"malformed message record at byte {offset}")
-                    return
+                self.position = r.pos
                 yield offset, opcode, body
+            elif opcode == Opcode.MESSAGE:
+                if length < _MESSAGE_HEAD.size:
+                    r.skip(length)
+                    self.position = r.pos
+                    self.source._count("records", f"byte {offset}: message of {length} bytes")
+                    continue
+                for item in _messages(r.read, offset, length, lambda: self._cut(0)):
+                    self.position = r.pos
+                    yield item
+                if self.damage is not None:
+                    return
+            elif opcode == Opcode.CHUNK:
+                yield from self._chunk(f, r, offset, length)
+                if self.damage is not None:
+                    return
+            elif length > MAX_RECORD_BYTES:
+                r.skip(length)
+                self.position = r.pos
+                self.source._count("records", f"byte {offset}: {length} bytes, opcode 0x{opcode:02x}")
+            else:
+                body = r.read(length)
+                if len(body) < length:
+                    self._cut(len(head) + len(body))
+                    return
+                self.position = r.pos
+                if opcode == Opcode.DATA_END and len(body) >= 4:
+                    (stored,) = struct.unpack_from("<I", body)
+                    data_crc = r.crc_upto(offset) if stored else 0
+                    if stored and stored != data_crc:
+                        self.source._count(
+                            "records", f"the data section's CRC does not match "
+                            f"(0x{stored:08x} stored, 0x{data_crc:08x} read): some bytes are corrupt")
+                yield offset, opcode, body
+
+    def _chunk(self, f: BinaryIO, r: _FileReader, offset: int,
+               length: int) -> Iterator[tuple[int, int, bytes]]:
+        """The usable records of one chunk record, or none (and a count) if it is bad."""
+        record_end = offset + _RECORD_HEAD.size + length
+        fixed = r.read(_CHUNK_HEAD.size + 4)
+        if len(fixed) < _CHUNK_HEAD.size + 4:
+            self._cut(0)
+            return
+        _start, _end, size, crc = _CHUNK_HEAD.unpack_from(fixed)
+        (name_len,) = struct.unpack_from("<I", fixed, _CHUNK_HEAD.size)
+        used = len(fixed)
+        if used + name_len + 8 > length:
+            self._skip_chunk(r, offset, record_end, "malformed header")
+            return
+        name = r.read(name_len).decode("utf-8", "replace")
+        (records_len,) = struct.unpack("<Q", r.read(8))
+        used += name_len + 8
+        if used + records_len > length:
+            self._skip_chunk(r, offset, record_end, "records longer than the chunk")
+            return
+        data_start = r.pos
+        if name not in _COMPRESSIONS:
+            self._skip_chunk(r, offset, record_end, f"unknown compression {printable(name)[:40]!r}")
+            return
+        if size > (1 << 48):
+            self._skip_chunk(r, offset, record_end, f"implausible size {size}")
+            return
+        if crc == 0:  # no CRC to check: one pass, records as they come
+            compressed = _Limited(r, records_len)
+            try:
+                yield from self._chunk_records(_decompressed(name, compressed, size), offset, r)
+            except _ChunkError as exc:
+                self.source._count("chunks", f"chunk at byte {offset}: {exc}, the rest of it skipped")
+            compressed.finish()
+            r.skip(record_end - r.pos)
+            self.position = r.pos
+            return
+        # Check the CRC before anything of the chunk is used.
+        compressed = _Limited(r, records_len)
+        kept: list[bytes] | None = [] if size <= CHUNK_KEEP_BYTES else None
+        actual = 0
+        try:
+            for piece in _decompressed(name, compressed, size):
+                actual = zlib.crc32(piece, actual)
+                if kept is not None:
+                    kept.append(piece)
+        except _ChunkError as exc:
+            self._skip_chunk(r, offset, record_end, str(exc), compressed)
+            return
+        compressed.finish()
+        r.skip(record_end - r.pos)
+        self.position = r.pos
+        if actual != crc:
+            self.source._count("chunks", f"chunk at byte {offset}: CRC mismatch "
+                                         f"(0x{crc:08x} stored, 0x{actual:08x} computed)")
+            return
+        if kept is not None:
+            pieces: Iterator[bytes] = iter(kept)
+        else:  # too big to keep: read it again (memory stays at one piece)
+            again = _FileReader(f, self.path, data_start, self.read_bytes)
+            pieces = _decompressed(name, _Limited(again, records_len), size)
+        try:
+            yield from self._chunk_records(pieces, offset, None)
+        except _ChunkError as exc:
+            self.source._count("chunks", f"chunk at byte {offset}: {exc}, the rest of it skipped")
+
+    def _skip_chunk(self, r: _FileReader, offset: int, record_end: int, why: str,
+                    compressed: _Limited | None = None) -> None:
+        if compressed is not None:
+            compressed.finish()
+        r.skip(record_end - r.pos)
+        self.position = r.pos
+        self.source._count("chunks", f"chunk at byte {offset}: {why}")
+
+    def _chunk_records(self, pieces: Iterator[bytes], offset: int,
+                       r: _FileReader | None) -> Iterator[tuple[int, int, bytes]]:
+        stream = _Pieces(pieces)
+        head_size = _RECORD_HEAD.size
+
+        def cut() -> None:
+            raise _ChunkError("a record inside is cut short")
+
+        while True:
+            head = stream.read(head_size)
+            if not head:
+                return
+            if len(head) < head_size:
+                cut()
+            opcode, length = _RECORD_HEAD.unpack(head)
+            if opcode == Opcode.MESSAGE:
+                if length < _MESSAGE_HEAD.size:
+                    raise _ChunkError(f"a message record of {length} bytes")
+                for item in _messages(stream.read, offset, length, cut):
+                    if r is not None:
+                        self.position = r.pos
+                    yield item
+            elif length > MAX_RECORD_BYTES:
+                raise _ChunkError(f"a record of {length} bytes (opcode 0x{opcode:02x})")
+            else:
+                body = stream.read(length)
+                if len(body) < length:
+                    cut()
+                if opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+                    yield offset, opcode, body
 
     def _cut(self, n_left: int) -> None:
         self.damage = (
@@ -680,19 +1492,73 @@ class _RecordScanner:
         )
 
 
-def _parse(record_type: Any, body: bytes) -> Any:
-    """Parse one record body with the mcap library's own reader."""
-    try:
-        return record_type.read(ReadDataStream(io.BytesIO(body)))
-    except EndOfFile:
-        raise RecordingError(f"{record_type.__name__} record is too short") from None
+class _Body:
+    """Cursor over one record body; running past its end raises ``ValueError``."""
+
+    __slots__ = ("b", "p")
+
+    def __init__(self, b: bytes) -> None:
+        self.b = b
+        self.p = 0
+
+    def take(self, n: int) -> bytes:
+        if self.p + n > len(self.b):
+            raise ValueError("record too short for its fields")
+        out = self.b[self.p : self.p + n]
+        self.p += n
+        return out
+
+    def u16(self) -> int:
+        return struct.unpack("<H", self.take(2))[0]
+
+    def u32(self) -> int:
+        return struct.unpack("<I", self.take(4))[0]
+
+    def string(self) -> str:
+        return self.take(self.u32()).decode("utf-8", "replace")
+
+    def string_map(self) -> dict[str, str]:
+        inner = _Body(self.take(self.u32()))
+        out: dict[str, str] = {}
+        while inner.p < len(inner.b):
+            key = inner.string()
+            out[key] = inner.string()
+        return out
 
 
-def _decode_event(log_time: int, publish_time: int, data: bytes) -> RecordedEvent:
+def _parse_header(body: bytes) -> str:
+    b = _Body(body)
+    b.string()  # profile
+    return b.string()
+
+
+def _parse_channel(body: bytes) -> tuple[int, str, str]:
+    b = _Body(body)
+    channel_id = b.u16()
+    b.u16()  # schema id
+    topic = b.string()
+    encoding = b.string()
+    return channel_id, topic, encoding
+
+
+def _parse_metadata(body: bytes) -> tuple[str, dict[str, str]]:
+    b = _Body(body)
+    name = b.string()
+    return name, b.string_map()
+
+
+def _decode_event(log_time: int, publish_time: int, data: bytes) -> RecordedEvent | None:
+    """The event in ``data``; ``None`` if it cannot be read at all (nested too deeply)."""
     try:
         obj = json.loads(data)
     except (UnicodeDecodeError, json.JSONDecodeError):
-        obj = {"kind": "unreadable", "data": data.hex()}
+        obj = {"kind": "unreadable", "data": data[:64].hex() + ("..." if len(data) > 64 else "")}
+    except RecursionError:
+        return None
+    try:
+        obj = scrub_value(obj)
+    except RecursionError:
+        return None
     if not isinstance(obj, dict):
         obj = {"kind": "unreadable", "value": obj}
     kind = str(obj.pop("kind", ""))
@@ -704,6 +1570,7 @@ def _iso_utc(wall_ns: int) -> str:
 
 
 __all__ = [
+    "DEFAULT_LIMITS",
     "EVENTS_TOPIC",
     "FLUSH_INTERVAL_S",
     "METADATA_NAME",
@@ -711,10 +1578,13 @@ __all__ = [
     "Block",
     "Integrity",
     "RecordedEvent",
+    "RecordingLimits",
     "RecordingWriter",
     "Source",
     "SourceKind",
     "create_recording",
     "default_recording_path",
     "open_source",
+    "require_telemetry",
+    "telemetry_problem",
 ]

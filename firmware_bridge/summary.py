@@ -3,6 +3,13 @@
 One streamed pass over the file (bounded memory): frame counts per type, bad
 and lost frames, the SENSOR time span and measured rate, what the HELLO and
 LOG frames said, and how the file ended.
+
+Whatever the file holds, :meth:`Inspection.table` is safe to print (text
+from the device or the file has its control characters escaped,
+:func:`firmware_bridge.text.printable`) and :meth:`Inspection.to_json` is
+valid JSON (no NaN, no lone surrogates).  :attr:`Inspection.problem` is set
+only when the file holds no decodable frame at all, is another tool's MCAP
+file, or could not be read to the end; a capture cut mid-frame is a note.
 """
 
 from __future__ import annotations
@@ -15,11 +22,15 @@ from typing import Any
 import numpy as np
 
 from firmware_bridge import messages as msgs
-from firmware_bridge.recording import SourceKind, open_source
+from firmware_bridge.errors import RecordingError
+from firmware_bridge.recording import SourceKind, open_source, telemetry_problem
 from firmware_bridge.stream import TelemetryStream
+from firmware_bridge.text import printable, scrub_value
 
-#: LOG texts kept in the summary (the first ones; the count is always exact).
+#: LOG texts and events kept in the summary (the first ones; the counts are always exact).
 MAX_LOG_MESSAGES = 1000
+#: Longest event text kept.
+MAX_EVENT_CHARS = 300
 
 
 @dataclass
@@ -41,18 +52,27 @@ class Inspection:
     integrity: str = "clean"
     damage: str | None = None
     truncated_tail_bytes: int = 0
+    events_total: int = 0
+    skipped: dict[str, int] = field(default_factory=dict)
+    not_telemetry: str | None = None  # another tool's MCAP file (telemetry_problem)
+    read_error: str | None = None  # the file could not be read to its end
 
     @property
     def problem(self) -> str | None:
-        """A one-line reason this input is damaged, or None."""
+        """A one-line reason this input cannot be used, or None (drives exit code 2).
+
+        Only for files with no decodable frame at all, other tools' MCAP files and
+        read errors; a damaged or cut file with frames in it has :attr:`damage` instead.
+        """
+        if self.not_telemetry:
+            return self.not_telemetry
+        if self.read_error:
+            return self.read_error
         if self.counters["frames_seen"] == 0 and not self.truncated_tail_bytes:
             return f"{self.path} holds no telemetry frames: is it a capture of the bike's port?"
         if self.counters["good_frames"] == 0:
             return (f"{self.path} holds no valid frames ({self.counters['bad_frames']} bad): "
                     "check the baud rate and that the device speaks protocol v1")
-        if self.kind == SourceKind.RAW.value and self.truncated_tail_bytes:
-            return (f"{self.path} ends with a truncated frame ({self.truncated_tail_bytes} bytes "
-                    "after the last 0x00, not counted); the frames before it are intact")
         return None
 
     def as_dict(self) -> dict[str, Any]:
@@ -86,14 +106,21 @@ class Inspection:
             "integrity": self.integrity,
             "damage": self.damage,
             "events": self.events,
+            "events_total": self.events_total,
+            "skipped": self.skipped,
             "metadata": self.metadata,
         }
 
     def to_json(self) -> str:
-        return json.dumps(self.as_dict())
+        """One JSON object; never NaN or a lone surrogate, whatever the file held."""
+        return json.dumps(scrub_value(self.as_dict()), allow_nan=False)
 
     def table(self) -> str:
+        """Aligned rows for a terminal; text from the device or file is escaped."""
         d = self.as_dict()
+        d["path"] = printable(d["path"])
+        d["device_name"] = printable(d["device_name"])
+        d["firmware_version"] = printable(d["firmware_version"])
         rows = [
             ("file", f"{d['path']} ({d['kind']}, {d['size_bytes']:,} bytes, {d['integrity']})"),
             ("device", f"{d['device_name'] or '?'} firmware {d['firmware_version'] or '?'}"
@@ -112,18 +139,19 @@ class Inspection:
         if d["truncated_tail_bytes"]:
             rows.append(("tail", f"{d['truncated_tail_bytes']} bytes of a truncated last frame"))
         if d["damage"]:
-            rows.append(("damage", d["damage"]))
+            rows.append(("damage", printable(d["damage"])))
         for key in ("port", "baud", "start_time_utc", "app_version"):
             if key in d["metadata"]:
-                rows.append((key.replace("_", " "), d["metadata"][key]))
+                rows.append((key.replace("_", " "), printable(d["metadata"][key])[:200]))
         if d["events"]:
-            rows.append(("events", f"{len(d['events'])}: " + "; ".join(d["events"][:5])
-                         + (" ..." if len(d["events"]) > 5 else "")))
+            rows.append(("events", f"{d['events_total']}: "
+                         + "; ".join(printable(e) for e in d["events"][:5])
+                         + (" ..." if d["events_total"] > 5 else "")))
         width = max(len(k) for k, _ in rows)
         lines = [f"{k:<{width}}  {v}" for k, v in rows]
         if d["log_messages"]:
             lines.append(f"{'log':<{width}}  {d['log']} messages:")
-            lines += [f"{'':<{width}}    {m}" for m in d["log_messages"][:20]]
+            lines += [f"{'':<{width}}    {printable(m)}" for m in d["log_messages"][:20]]
             if len(d["log_messages"]) > 20:
                 lines.append(f"{'':<{width}}    ... ({len(d['log_messages']) - 20} more)")
         return "\n".join(lines)
@@ -132,7 +160,9 @@ class Inspection:
 def inspect_path(path: str | Path) -> Inspection:
     """Summarise a recording or raw capture.
 
-    Raises :class:`firmware_bridge.errors.RecordingError` if it cannot be read.
+    Raises :class:`firmware_bridge.errors.RecordingError` if it cannot be opened
+    (missing, not a file, not a recording).  A read error part way is not raised:
+    what was read before it is summarised and :attr:`Inspection.problem` says it.
     """
     source = open_source(path)
     stream = TelemetryStream()
@@ -141,7 +171,17 @@ def inspect_path(path: str | Path) -> Inspection:
     segments: set[int] = set()
     logs: list[str] = []
     events: list[str] = []
-    for block in source.iter_blocks():
+    n_events = 0
+    read_error = None
+    blocks = source.iter_blocks()
+    while True:
+        try:
+            block = next(blocks, None)
+        except RecordingError as exc:
+            read_error = str(exc)
+            break
+        if block is None:
+            break
         tel = stream.feed_chunks(block.data(), block.host_mono_ns())
         s = tel.samples
         if len(s):
@@ -153,9 +193,18 @@ def inspect_path(path: str | Path) -> Inspection:
             if len(logs) < MAX_LOG_MESSAGES:
                 level = _level_name(m.message.level)
                 logs.append(f"[{level}] {m.message.text}")
-        events += [f"{e.kind} " + ", ".join(f"{k}={v}" for k, v in e.fields.items()
-                                            if k != "host_mono_ns") for e in block.events]
+        n_events += len(block.events)
+        for e in block.events[: max(0, MAX_LOG_MESSAGES - len(events))]:
+            text = f"{e.kind} " + ", ".join(f"{k}={v}" for k, v in e.fields.items()
+                                           if k != "host_mono_ns")
+            events.append(text[:MAX_EVENT_CHARS])
     tail = stream.decoder.pending_bytes
+    integrity, damage = source.integrity.value, source.damage
+    if tail and source.kind is SourceKind.RAW and read_error is None:
+        # The normal end of `cat /dev/ttyUSB0 > x.bin`: the last frame was cut.
+        integrity = "truncated"
+        damage = (f"the capture ends inside a frame: its last {tail} bytes (after the last "
+                  "0x00) were cut and are not counted")
     counters = stream.counters.as_dict()
     counters["frames_seen"] = stream.counters.frames_seen
     span = (last_ns - first_ns) * 1e-9 if first_ns is not None and last_ns is not None else 0.0
@@ -167,7 +216,9 @@ def inspect_path(path: str | Path) -> Inspection:
         firmware_version=dev.firmware_version, device_name=dev.device_name,
         nominal_rate_hz=dev.sample_rate_hz, sends_estimate=dev.sends_estimate,
         log_messages=logs, events=events, metadata=dict(source.metadata),
-        integrity=source.integrity.value, damage=source.damage, truncated_tail_bytes=tail,
+        integrity=integrity, damage=damage, truncated_tail_bytes=tail,
+        events_total=n_events, skipped=dict(source.skipped),
+        not_telemetry=telemetry_problem(source), read_error=read_error,
     )
 
 
