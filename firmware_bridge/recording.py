@@ -173,6 +173,8 @@ DEFAULT_LIMITS = RecordingLimits()
 _FREE_CHECK_S = 0.5
 _FREE_CHECK_BYTES = 8 << 20
 _RATE_SLOTS = 100  # the rate window in slots
+#: The clock limits are measured with (the read's own times may be anything).
+_budget_clock_ns = time.monotonic_ns
 
 
 class _Budget:
@@ -400,7 +402,7 @@ class RecordingWriter:
                 self.failed_bytes += n
                 return
             budget = self._budget
-            refused = None if budget is None else budget.refuse(n, time.monotonic_ns())
+            refused = None if budget is None else budget.refuse(n, _budget_clock_ns())
             if budget is not None and refused is not None:
                 self.capped_bytes += n
                 self.capped_chunks += 1
@@ -413,28 +415,31 @@ class RecordingWriter:
                         self._write_event_locked(time.time_ns(), time.monotonic_ns(),
                                                  "recording_capped",
                                                  {"reason": refused, "text": notice})
-                return
-            if self._capping is not None:
-                self._capping = None
-                self._write_event_locked(time.time_ns(), time.monotonic_ns(),
-                                         "recording_resumed", {"capped_bytes": self.capped_bytes})
-            try:
-                self._mcap.add_message(
-                    self._raw_channel,
-                    log_time=_u64(host_wall_ns),
-                    publish_time=_u64(host_mono_ns),
-                    data=bytes(data),
-                    sequence=self.raw_messages & 0xFFFFFFFF,
-                )
-            except OSError as exc:
-                self._fail_locked(exc)
-                self.failed_bytes += n
-                return
-            self.raw_messages += 1
-            self.raw_bytes += n
-            self._dirty = True
+            else:
+                self._write_raw_locked(host_mono_ns, host_wall_ns, data)
         if notice is not None:  # outside the lock: logging may be slow
             log.warning("recording %s capped: %s", self.path.name, notice)
+
+    def _write_raw_locked(self, host_mono_ns: int, host_wall_ns: int, data: bytes) -> None:
+        if self._capping is not None:
+            self._capping = None
+            self._write_event_locked(time.time_ns(), time.monotonic_ns(),
+                                     "recording_resumed", {"capped_bytes": self.capped_bytes})
+        try:
+            self._mcap.add_message(
+                self._raw_channel,
+                log_time=_u64(host_wall_ns),
+                publish_time=_u64(host_mono_ns),
+                data=bytes(data),
+                sequence=self.raw_messages & 0xFFFFFFFF,
+            )
+        except OSError as exc:
+            self._fail_locked(exc)
+            self.failed_bytes += len(data)
+            return
+        self.raw_messages += 1
+        self.raw_bytes += len(data)
+        self._dirty = True
 
     def write_event(
         self, host_wall_ns: int, kind: str, *, host_mono_ns: int | None = None, **fields: Any

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import dataclasses
 import errno
 import logging
 import os
@@ -51,6 +52,7 @@ from serial.urlhandler import protocol_socket
 from firmware_bridge import ports as port_list
 from firmware_bridge.chunks import RawChunk
 from firmware_bridge.errors import PortError
+from firmware_bridge.recording import RecordingLimits
 
 try:  # POSIX; on Windows sockets fall back to MSG_PEEK (see bytes_waiting)
     import fcntl
@@ -132,7 +134,22 @@ DEFAULT_BACKOFF = Backoff()
 
 @dataclass(frozen=True, slots=True)
 class LinkStats:
-    """A snapshot of a reader's counters."""
+    """A snapshot of a reader's counters.
+
+    What the *link* lost shows only in the decoded stream (sequence gaps,
+    bad frames).  What the *app* skipped of what the link delivered is
+    counted here, apart (filled in by :attr:`LiveLink.stats`; 0 from a bare
+    :class:`SerialReader`):
+
+    - ``queue_dropped_*``: reads the decoder never saw because it fell
+      behind and the :class:`ChunkQueue` dropped its oldest reads.  Each of
+      the ``queue_drop_events`` makes one sequence gap in the decoded
+      stream, so up to ``queue_dropped_bytes / 32`` "lost" SENSOR frames
+      are the app's, not the link's.  They are in the recording.
+    - ``recording_skipped_bytes``: bytes decoded but not recorded
+      (:class:`~firmware_bridge.recording.RecordingLimits` caps, or a disk
+      that failed).
+    """
 
     port: str
     is_up: bool
@@ -140,6 +157,10 @@ class LinkStats:
     bytes_read: int
     outages: int
     outage_total_s: float  # finished outages plus the current one so far
+    queue_dropped_chunks: int = 0
+    queue_dropped_bytes: int = 0
+    queue_drop_events: int = 0
+    recording_skipped_bytes: int = 0
 
 
 # -- opening ------------------------------------------------------------------------------
@@ -505,7 +526,8 @@ class ChunkQueue:
 
     When the consumer stalls and ``max_bytes`` is reached the *oldest* chunks
     are dropped (a live view wants the newest data) and counted in
-    ``dropped_chunks`` / ``dropped_bytes``.
+    ``dropped_chunks`` / ``dropped_bytes``; ``drop_events`` counts the runs of
+    drops between two ``get`` calls (each is one gap in the consumer's stream).
     """
 
     def __init__(self, *, max_bytes: int = 8 << 20) -> None:
@@ -518,6 +540,8 @@ class ChunkQueue:
         self._closed = False
         self.dropped_chunks = 0
         self.dropped_bytes = 0
+        self.drop_events = 0
+        self._dropping = False  # dropped since the last get: the same gap
 
     def put(self, chunk: RawChunk) -> None:
         with self._cond:
@@ -528,6 +552,9 @@ class ChunkQueue:
                 self._bytes -= len(old.data)
                 self.dropped_chunks += 1
                 self.dropped_bytes += len(old.data)
+                if not self._dropping:
+                    self._dropping = True
+                    self.drop_events += 1
             self._cond.notify()
 
     def get(self, timeout_s: float | None = None) -> list[RawChunk]:
@@ -538,6 +565,7 @@ class ChunkQueue:
             items = list(self._items)
             self._items.clear()
             self._bytes = 0
+            self._dropping = False
             return items
 
     def close(self) -> None:
@@ -564,8 +592,9 @@ class RawRecorder(Protocol):
 
 @dataclass
 class _RecorderState:
-    error: str | None = None
+    error: str | None = None  # the recorder raised: why
     failed_chunks: int = 0
+    skipped_bytes: int = 0  # not handed to the recorder because it had failed
 
 
 class LiveLink:
@@ -574,8 +603,11 @@ class LiveLink:
     The reader thread writes every read and every link event to ``recorder``
     itself, so the recording is complete however slow the rest of the app
     is; the queue drops the oldest chunks for a stalled consumer (counted in
-    ``queue.dropped_*``).  A recorder that fails (disk full) is reported in
-    ``recording_error`` and does not stop the link.
+    ``queue.dropped_*`` and :attr:`stats`).  A recorder that fails (disk
+    full) is reported once in ``recording_error`` and does not stop the
+    link: decoding and the queue go on.  ``limits``, if given, replace the
+    recorder's :class:`~firmware_bridge.recording.RecordingLimits`; a limit
+    that starts to refuse reads is reported in ``recording_capped``.
 
     Usage::
 
@@ -597,8 +629,14 @@ class LiveLink:
         backoff: Backoff = DEFAULT_BACKOFF,
         read_timeout_s: float = READ_TIMEOUT_S,
         batch_s: float = BATCH_S,
+        limits: RecordingLimits | None = None,
     ) -> None:
         self.recorder = recorder
+        if limits is not None:
+            set_limits = getattr(recorder, "set_limits", None)
+            if set_limits is None:
+                raise TypeError("limits given but the recorder has no set_limits()")
+            set_limits(limits)
         self.queue = ChunkQueue(max_bytes=queue_max_bytes)
         self._events: collections.deque[LinkEvent] = collections.deque(maxlen=10_000)
         self._rec = _RecorderState()
@@ -632,12 +670,25 @@ class LiveLink:
 
     @property
     def stats(self) -> LinkStats:
-        return self.reader.stats
+        """The reader's counters plus what the app skipped (see :class:`LinkStats`)."""
+        recorded_skip = self._rec.skipped_bytes + int(getattr(self.recorder, "skipped_bytes", 0))
+        return dataclasses.replace(
+            self.reader.stats,
+            queue_dropped_chunks=self.queue.dropped_chunks,
+            queue_dropped_bytes=self.queue.dropped_bytes,
+            queue_drop_events=self.queue.drop_events,
+            recording_skipped_bytes=recorded_skip,
+        )
 
     @property
     def recording_error(self) -> str | None:
-        """Why recording stopped, or ``None`` while it works."""
-        return self._rec.error
+        """Why recording stopped (one line), or ``None`` while it works."""
+        return self._rec.error or getattr(self.recorder, "error", None)
+
+    @property
+    def recording_capped(self) -> str | None:
+        """The first recording limit that refused reads, in words, or ``None``."""
+        return getattr(self.recorder, "capped", None)
 
     def __enter__(self) -> LiveLink:
         self.start()
@@ -647,23 +698,30 @@ class LiveLink:
         self.stop()
 
     def _on_chunk(self, chunk: RawChunk) -> None:
-        if self.recorder is not None and self._rec.error is None:
-            try:
-                self.recorder.write_raw(chunk.host_mono_ns, chunk.host_wall_ns, chunk.data)
-            except (OSError, ValueError) as exc:
-                self._rec.error = _short(exc)
-                self._rec.failed_chunks += 1
-                log.error("recording stopped: %s", self._rec.error)
+        if self.recorder is not None:
+            if self.recording_error is None:
+                try:
+                    self.recorder.write_raw(chunk.host_mono_ns, chunk.host_wall_ns, chunk.data)
+                except (OSError, ValueError) as exc:
+                    self._recorder_failed(exc)
+                    self._rec.failed_chunks += 1
+                    self._rec.skipped_bytes += len(chunk.data)
+            else:
+                self._rec.skipped_bytes += len(chunk.data)
         self.queue.put(chunk)
 
     def _on_event(self, event: LinkEvent) -> None:
-        if self.recorder is not None and self._rec.error is None:
+        if self.recorder is not None and self.recording_error is None:
             try:
                 self.recorder.write_event(event.host_wall_ns, str(event.kind), **event.fields())
             except (OSError, ValueError) as exc:
-                self._rec.error = _short(exc)
-                log.error("recording stopped: %s", self._rec.error)
+                self._recorder_failed(exc)
         self._events.append(event)
+
+    def _recorder_failed(self, exc: BaseException) -> None:
+        if self._rec.error is None:  # once: the recorder is not called again
+            self._rec.error = _short(exc)
+            log.error("recording stopped: %s", self._rec.error)
 
 
 __all__ = [
