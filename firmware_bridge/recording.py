@@ -406,7 +406,7 @@ class RecordingWriter:
             if budget is not None and refused is not None:
                 self.capped_bytes += n
                 self.capped_chunks += 1
-                if self._capping is None:
+                if self._capping != refused:
                     self._capping = refused
                     if refused not in self._cap_reasons:  # say it once per limit
                         self._cap_reasons.add(refused)
@@ -660,10 +660,11 @@ class Block:
 
 #: What :attr:`Source.skipped` counts, in words for the notes.
 _SKIPPED_WORDS = {
-    "chunks": "chunks skipped",
-    "events": "unreadable events skipped",
-    "records": "malformed records skipped",
-    "times": "host times out of range (read as unknown)",
+    "chunks": ("chunk skipped", "chunks skipped"),
+    "records": ("malformed record skipped", "malformed records skipped"),
+    "events": ("unreadable event skipped", "unreadable events skipped"),
+    "times": ("host time out of range read as unknown", "host times out of range read as unknown"),
+    "crc": ("data-section CRC mismatch", "data-section CRC mismatches"),
 }
 
 
@@ -711,10 +712,10 @@ class Source:
     def _skipped_sentence(self, kind: str) -> str:
         n = self.skipped[kind]
         details = self._skip_notes.get(kind, [])
-        text = f"{n} {_SKIPPED_WORDS[kind]}"
+        text = f"{n} {_SKIPPED_WORDS[kind][n != 1]}"
         if details:
             text += " (" + "; ".join(details) + (", ..." if n > len(details) else "") + ")"
-        return text + ", the rest was read"
+        return text + ("" if kind in ("times", "crc") else ", the rest was read")
 
     def iter_blocks(self) -> Iterator[Block]:
         """The file in blocks.  A read error ends it with :class:`RecordingError` (one line
@@ -748,8 +749,7 @@ class Source:
         """After a scan: integrity and damage from what it found."""
         if end_damage is not None:
             self.integrity, self._end_damage = end_damage
-        elif self.skipped.get("chunks") or self.skipped.get("records") or self.skipped.get(
-                "events"):
+        elif any(self.skipped.get(kind) for kind in ("chunks", "records", "events", "crc")):
             self.integrity = Integrity.DAMAGED
         notes = self.notes
         self.damage = "; ".join(notes) if notes else None
@@ -1381,8 +1381,8 @@ class _RecordScanner:
                     data_crc = r.crc_upto(offset) if stored else 0
                     if stored and stored != data_crc:
                         self.source._count(
-                            "records", f"the data section's CRC does not match "
-                            f"(0x{stored:08x} stored, 0x{data_crc:08x} read): some bytes are corrupt")
+                            "crc", f"0x{stored:08x} stored, 0x{data_crc:08x} read: "
+                            "some bytes of the file are corrupt")
                 yield offset, opcode, body
 
     def _chunk(self, f: BinaryIO, r: _FileReader, offset: int,

@@ -73,7 +73,7 @@ def test_deeply_nested_event_is_skipped_and_counted(tmp_path: Path) -> None:
     assert source.raw_bytes() == b"".join(reads)  # everything after the event is read
     assert [e.fields["text"] for e in source.events()] == ["a", "b"]
     assert source.skipped == {"events": 1}
-    assert any("unreadable events skipped" in n for n in source.notes)
+    assert any("1 unreadable event skipped" in n for n in source.notes)
 
 
 def test_times_beyond_int64_are_unknown_and_counted(tmp_path: Path) -> None:
@@ -132,9 +132,9 @@ def test_bad_chunk_is_skipped_counted_and_the_rest_is_used(
     assert "chunk at byte" in source.damage and "\n" not in source.damage
 
     code, _out, err = run_cli(["replay", str(path), "--fast", "--no-viewer"], capsys)
-    assert code == 0 and "1 chunks skipped" in err + _out
+    assert code == 0 and "1 chunk skipped" in err + _out
     code, out, err = run_cli(["inspect", str(path)], capsys)
-    assert code == 0 and "chunks skipped" in err and "sensor 40" in out
+    assert code == 0 and "1 chunk skipped" in err and "sensor 40" in out
 
 
 def test_good_chunks_of_every_compression_are_read(tmp_path: Path) -> None:
@@ -157,7 +157,8 @@ def test_data_section_crc_mismatch_is_said(tmp_path: Path) -> None:
     path.write_bytes(body + m.data_end(zlib.crc32(body) ^ 0xFF) + m.footer() + m.MAGIC)
     source = open_source(path)
     assert source.raw_bytes() == telemetry(5)
-    assert "data section's CRC does not match" in source.damage
+    assert source.skipped == {"crc": 1} and source.integrity is Integrity.DAMAGED
+    assert "1 data-section CRC mismatch (" in source.damage and "corrupt" in source.damage
     path.write_bytes(body + m.data_end(zlib.crc32(body)) + m.footer() + m.MAGIC)
     source = open_source(path)
     source.raw_bytes()

@@ -298,3 +298,22 @@ def test_events_file_holds_capped_then_resumed(tmp_path: Path, monkeypatch: pyte
     assert [k for k, _ in events] == ["recording_capped", "recording_resumed"]
     assert events[1][1]["capped_bytes"] == 400
     assert open_source(path).raw_bytes() == b"y" * 800 + b"z" * 400
+
+
+def test_a_second_limit_is_said_even_while_the_first_refuses(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    clock = [0]
+    monkeypatch.setattr(recording, "_budget_clock_ns", lambda: clock[0])
+    limits = RecordingLimits(max_rate_bytes_per_s=1000, rate_window_s=1.0,
+                             max_session_bytes=1500, min_free_bytes=0)
+    path = tmp_path / "two.mcap"
+    with RecordingWriter(path, metadata={}, limits=limits) as rec:
+        for _ in range(3):
+            rec.write_raw(0, 0, b"y" * 400)  # the third is refused by the rate
+        clock[0] = 2 * 10**9
+        rec.write_raw(0, 0, b"z" * 800)  # the rate would take it, the session size not
+    events = recorded_events(path)
+    assert [(k, f["reason"]) for k, f in events] == [("recording_capped", "rate"),
+                                                     ("recording_capped", "session_size")]
+    assert rec.capped_bytes == 1200 and "MB/s" in rec.capped  # the first reason stays
