@@ -1324,7 +1324,20 @@ class _RecordScanner:
 
     def _records(self, f: BinaryIO, r: _FileReader) -> Iterator[tuple[int, int, bytes]]:
         head_size = _RECORD_HEAD.size
+        unpack_head = _RECORD_HEAD.unpack_from
         while True:
+            # The common case first, straight from the buffer: a whole small message
+            # (one per read of a ride, so this loop runs a million times an hour).
+            buf, i = r._buf, r._i
+            if i + head_size <= len(buf):
+                opcode, length = unpack_head(buf, i)
+                j = i + head_size + length
+                if (opcode == _MESSAGE and _MESSAGE_HEAD.size <= length <= _PIECE_RECORD
+                        and j <= len(buf) and r._buf_start + j <= self.size):
+                    r._i = j
+                    self.position = r._buf_start + j
+                    yield r._buf_start + i, opcode, buf[i + head_size : j]
+                    continue
             offset = r.pos
             head = r.read(head_size)
             if len(head) < head_size:
