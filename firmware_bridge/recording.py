@@ -873,7 +873,8 @@ def telemetry_problem(source: Source) -> str | None:
 
     Today that is an MCAP file without the ``/serial/raw`` channel of a
     recording (another tool's file).  Looks at the channels only (stops at the
-    first raw channel), unless a full scan already did.
+    first raw channel), unless a full scan already did.  Raises
+    :class:`RecordingError` if the file cannot be read that far.
     """
     if source.kind is not SourceKind.MCAP:
         return None
@@ -902,17 +903,14 @@ def _find_raw_channel(source: Source) -> bool:
     probe = Source(source.path, source.kind, source.size_bytes, block_bytes=source.block_bytes)
     scanner = _RecordScanner(source.path, source.size_bytes, 1 << 16, probe)
     state = _ScanState()
-    try:
-        for _offset, opcode, body in scanner:
-            if opcode == Opcode.CHANNEL:
-                with contextlib.suppress(ValueError, struct.error):
-                    probe._take(opcode, body, state)
-                if state.raw_channels:
-                    break
-            elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
+    for _offset, opcode, body in scanner:  # a read error raises its own one line
+        if opcode == Opcode.CHANNEL:
+            with contextlib.suppress(ValueError, struct.error):
+                probe._take(opcode, body, state)
+            if state.raw_channels:
                 break
-    except RecordingError:
-        pass  # a read error: the replay itself reports it
+        elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
+            break
     source.topics.update(probe.topics)
     return bool(state.raw_channels)
 

@@ -218,7 +218,8 @@ def inspect_path(path: str | Path) -> Inspection:
         log_messages=logs, events=events, metadata=dict(source.metadata),
         integrity=integrity, damage=damage, truncated_tail_bytes=tail,
         events_total=n_events, skipped=dict(source.skipped),
-        not_telemetry=telemetry_problem(source), read_error=read_error,
+        not_telemetry=None if read_error else telemetry_problem(source),
+        read_error=read_error,
     )
 
 

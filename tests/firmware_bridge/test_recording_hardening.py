@@ -404,3 +404,18 @@ def test_message_records_too_short_are_counted_not_fatal(tmp_path: Path) -> None
     source = open_source(path)
     assert source.raw_bytes() == telemetry(4)
     assert source.skipped == {"records": 2}
+
+
+def test_a_read_error_before_the_raw_channel_is_not_called_foreign(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "late.mcap"
+    path.write_bytes(m.mcap_file([m.header(), m.channel(5, "/tf"),
+                                  *[m.message(5, b"t" * 1000) for _ in range(100)],
+                                  m.channel(1, m.RAW_TOPIC), *raw_messages([telemetry(3)])]))
+    monkeypatch.setattr(recording, "_open_file", lambda p: FailingFile(p, 50_000))
+    source = open_source(path)
+    with pytest.raises(RecordingError) as err:
+        require_telemetry(source)
+    assert "read error" in str(err.value) and "not a bike recording" not in str(err.value)
+    assert inspect_path(path).problem.startswith("read error")
