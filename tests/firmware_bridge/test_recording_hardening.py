@@ -292,9 +292,9 @@ def test_bombs_replay_in_bounded_memory(tmp_path: Path, kind: str) -> None:
     else:
         m.zero_bomb(path, 600 << 20, compression=kind.split()[0])
         assert path.stat().st_size < 3 << 20
-    code, peak = peak_rss_mib([str(REPO / ".venv" / "bin" / "ebike-viz")
-                               if (REPO / ".venv" / "bin" / "ebike-viz").exists()
-                               else "ebike-viz", "replay", str(path), "--fast", "--no-viewer"])
+    script = Path(sys.executable).with_name("ebike-viz")  # the command of this environment
+    command = [str(script)] if script.exists() else [sys.executable, "-m", "ebike_viz"]
+    code, peak = peak_rss_mib([*command, "replay", str(path), "--fast", "--no-viewer"])
     assert code == 0
     assert peak <= 300, f"{kind}: peak RSS {peak:.0f} MiB"
 
