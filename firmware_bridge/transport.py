@@ -542,6 +542,7 @@ class ChunkQueue:
         self.dropped_bytes = 0
         self.drop_events = 0
         self._dropping = False  # dropped since the last get: the same gap
+        self._dropped_since_get = 0
 
     def put(self, chunk: RawChunk) -> None:
         with self._cond:
@@ -552,6 +553,7 @@ class ChunkQueue:
                 self._bytes -= len(old.data)
                 self.dropped_chunks += 1
                 self.dropped_bytes += len(old.data)
+                self._dropped_since_get += len(old.data)
                 if not self._dropping:
                     self._dropping = True
                     self.drop_events += 1
@@ -559,14 +561,24 @@ class ChunkQueue:
 
     def get(self, timeout_s: float | None = None) -> list[RawChunk]:
         """Every chunk waiting, oldest first; waits up to ``timeout_s`` for one ([] if none)."""
+        return self.get_batch(timeout_s)[0]
+
+    def get_batch(self, timeout_s: float | None = None) -> tuple[list[RawChunk], int]:
+        """Like :meth:`get`, with the bytes dropped since the last get (0: none).
+
+        Dropped bytes sat just before the first chunk returned: a consumer that
+        sees a non-zero count knows the next sequence gap in its decoded stream
+        is the app's (it fell behind), not the link's.
+        """
         with self._cond:
             if not self._items and not self._closed:
                 self._cond.wait(timeout_s)
             items = list(self._items)
+            dropped, self._dropped_since_get = self._dropped_since_get, 0
             self._items.clear()
             self._bytes = 0
             self._dropping = False
-            return items
+            return items, dropped
 
     def close(self) -> None:
         """Wake any waiting ``get``; later gets return at once."""
@@ -661,6 +673,11 @@ class LiveLink:
 
     def get_chunks(self, timeout_s: float | None = None) -> list[RawChunk]:
         return self.queue.get(timeout_s)
+
+    def get_batch(self, timeout_s: float | None = None) -> tuple[list[RawChunk], int]:
+        """The chunks waiting and the bytes the queue dropped just before them
+        (:meth:`ChunkQueue.get_batch`)."""
+        return self.queue.get_batch(timeout_s)
 
     def pop_events(self) -> list[LinkEvent]:
         out = []

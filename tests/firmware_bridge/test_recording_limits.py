@@ -274,14 +274,17 @@ def test_a_flooding_peer_cannot_fill_the_disk(
     assert len(warnings) == len(capped)
 
 
-def test_queue_drops_are_counted_apart_from_the_link(tmp_path: Path) -> None:
+def test_queue_drops_are_counted_apart_from_the_link() -> None:
     queue = ChunkQueue(max_bytes=100)
     for k in range(10):
         queue.put(RawChunk(k, k, b"x" * 30))
-    queue.get(0)
+    chunks, dropped = queue.get_batch(0)
+    assert [c.host_mono_ns for c in chunks] == [7, 8, 9] and dropped == 7 * 30
+    assert queue.get_batch(0) == ([], 0)
     for k in range(10):
         queue.put(RawChunk(k, k, b"x" * 30))
-    assert queue.dropped_chunks == 14 and queue.drop_events == 2
+    assert queue.get_batch(0)[1] == 210
+    assert queue.dropped_chunks == 14 and queue.drop_events == 2 and queue.dropped_bytes == 420
 
 
 def test_events_file_holds_capped_then_resumed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
