@@ -70,6 +70,7 @@ class Summary:
     counters: dict[str, int] = field(default_factory=dict)
     stopped_by_user: bool = False
     skipped_bytes: int = 0  # data the app itself skipped (fell behind, recording caps)
+    app_skipped_frames: int = 0  # frames missing because the app dropped reads (not the link)
     failed_outputs: list[str] = field(default_factory=list)  # outputs that could not finish
     estimators: list[str] = field(default_factory=list)
     protocol: str = ""
@@ -88,7 +89,7 @@ class Summary:
         ]
         if self.skipped_bytes:
             lines.append(f"the app itself skipped {self.skipped_bytes} bytes "
-                         "(not lost on the link; see the notes)")
+                         f"({self.app_skipped_frames} frames; not lost on the link, see the notes)")
         if self.recording is not None:
             lines.append(f"recording: {self.recording}")
         lines += [f"wrote {p}" for p in self.outputs]
@@ -227,8 +228,11 @@ def run_pipeline(
                              None)
                 if first is not None:
                     state.wall_from_mono = first.host_wall_ns - first.host_mono_ns
+            lost_before = stream.counters.lost_frames
             tel = stream.feed_chunks([c.data for c in inp.chunks],
                                      [c.host_mono_ns for c in inp.chunks])
+            if inp.skipped_bytes:  # the app dropped reads: the gap they leave is not the link's
+                state.app_skipped_frames += stream.counters.lost_frames - lost_before
             events = [RideEvent(e.kind, e.host_mono_ns, e.host_wall_ns, e.text)
                       for e in inp.events]
             if watch is not None:
@@ -259,7 +263,8 @@ def run_pipeline(
     summary.samples = state.samples
     summary.ride_s = state.ride_s
     summary.sample_rate_hz = state.rate_hz()
-    summary.lost_frames = c.lost_frames
+    summary.lost_frames = c.lost_frames - state.app_skipped_frames
+    summary.app_skipped_frames = state.app_skipped_frames
     summary.bad_frames = c.bad_frames
     summary.outages = getattr(source, "outages", 0)
     summary.skipped_bytes = getattr(source, "skipped_bytes", 0)
@@ -310,6 +315,7 @@ class _RunState:
     last_ns: int | None = None
     samples: int = 0
     wall_from_mono: int | None = None
+    app_skipped_frames: int = 0  # sequence gaps left by reads the app itself dropped
 
     def note(self, block: RideBlock) -> None:
         n = len(block.samples)

@@ -30,8 +30,7 @@ if TYPE_CHECKING:
     from firmware_bridge.decoders import Poller
     from firmware_bridge.transport import LinkEvent
 
-#: Metadata key of a recording that names the protocol of its bytes.
-PROTOCOL_KEY = "protocol"
+PROTOCOL_KEY = rec.PROTOCOL_KEY
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +57,7 @@ class Input:
     events: list[SourceEvent] = field(default_factory=list)
     done_bytes: int = 0  # progress of a replay
     total_bytes: int = 0
+    skipped_bytes: int = 0  # live: bytes the app dropped just before these chunks (fell behind)
 
 
 def _from_link(event: LinkEvent) -> SourceEvent:
@@ -85,6 +85,7 @@ class ReplaySource:
     def __init__(self, path: str | Path, *, block_bytes: int = rec.BLOCK_BYTES,
                  protocol: str | None = None) -> None:
         self.source = rec.open_source(path, block_bytes=block_bytes)
+        rec.require_telemetry(self.source)  # another tool's MCAP: the line inspect gives
         self.path = self.source.path
         self.description = f"{self.source.kind.value} {self.path}"
         self.recording_path: Path | None = None
@@ -102,14 +103,8 @@ class ReplaySource:
 
     @property
     def notes(self) -> list[str]:
-        """What the reader found about the file's ending, as sentences."""
-        s = self.source
-        if s.integrity is rec.Integrity.CLEAN:
-            return []
-        text = f"{self.path.name}: {s.integrity.value}"
-        if s.damage:
-            text += f" ({s.damage})"
-        return [text + "; everything before it was replayed"]
+        """What the reader skipped or found at the file's end, as sentences."""
+        return list(self.source.notes)
 
 
 def default_record_dir() -> Path:
@@ -184,16 +179,16 @@ class LiveSource:
                 # wait for the reader, but hand over at the cadence, not at every read
                 self._stop.wait(due - now)
                 continue
-            chunks = self.link.get_chunks(timeout_s=0)
+            chunks, skipped = self.link.get_batch(timeout_s=0)
             events = [_from_link(e) for e in self.link.pop_events()]
             due = max(due + self.cadence_s, now)
-            yield Input(chunks, events)
+            yield Input(chunks, events, skipped_bytes=skipped)
         # whatever the reader had already queued when we were told to stop
         self.link.stop()
-        chunks = self.link.get_chunks(timeout_s=0)
+        chunks, skipped = self.link.get_batch(timeout_s=0)
         events = [_from_link(e) for e in self.link.pop_events()]
         if chunks or events:
-            yield Input(chunks, events)
+            yield Input(chunks, events, skipped_bytes=skipped)
 
     def stop(self) -> None:
         """Ask ``inputs()`` to end (thread-safe; Ctrl-C and --duration use it)."""
@@ -204,6 +199,9 @@ class LiveSource:
         out = []
         if self.link.recording_error:
             out.append(f"recording stopped: {self.link.recording_error}")
+        capped = getattr(self.link, "recording_capped", None)
+        if capped:
+            out.append(f"recording capped: {capped}")
         dropped = self.link.queue.dropped_chunks
         if dropped:
             out.append(f"the app fell behind and skipped {dropped} reads "
@@ -217,8 +215,10 @@ class LiveSource:
 
     @property
     def skipped_bytes(self) -> int:
-        """Bytes the app itself did not decode (it fell behind), not lost on the link."""
-        return int(getattr(self.link.queue, "dropped_bytes", 0))
+        """Bytes the app itself did not decode (it fell behind) or did not record (a cap),
+        not lost on the link."""
+        stats = self.link.stats
+        return int(stats.queue_dropped_bytes + stats.recording_skipped_bytes)
 
     @property
     def outages(self) -> int:

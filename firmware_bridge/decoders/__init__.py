@@ -142,6 +142,11 @@ class Decoder(Protocol):
         """End of stream; returns the size of an unterminated last frame (0 if none)."""
         ...
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of an unterminated frame waiting for the rest of it."""
+        ...
+
     def poller(self) -> Poller | None:
         """The write path when polling is enabled, else None (read-only protocols: always)."""
         ...

@@ -509,6 +509,11 @@ class EbikeV1Decoder:
     def poller(self) -> Poller | None:
         return None  # the bike's link is one-way: never write to it
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes after the last 0x00, waiting for their delimiter (a cut frame at the end)."""
+        return self.frames.pending_bytes
+
     def feed(self, data: bytes, host_ns: int = -1) -> Telemetry:
         """Decode one read; every frame it completes gets ``host_ns``."""
         return self.feed_chunks([data], [host_ns])

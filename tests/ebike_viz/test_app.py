@@ -241,8 +241,8 @@ def test_truncated_capture_inspect_says_so_and_replay_keeps_everything(tmp_path)
     path = tmp_path / "cut.bin"
     path.write_bytes(frames[:-7])
     proc = run_cli("inspect", str(path), "--json")
-    assert proc.returncode == 2
-    assert "truncated" in one_line_error(proc)
+    assert proc.returncode == 0  # the normal end of `cat /dev/ttyUSB0 > x.bin`: a note
+    assert "truncated" in one_line_error(proc) and "cut" in one_line_error(proc)
     import json
 
     summary = json.loads(proc.stdout)
