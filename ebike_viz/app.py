@@ -15,6 +15,8 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
+
 from ebike_viz.config import Config
 from ebike_viz.errors import UsageError
 from ebike_viz.estimators.base import DEFAULT_ESTIMATORS, make_estimators
@@ -147,6 +149,9 @@ def run_live(
                     say(f"{event.text}; retrying{kept}")
                 elif event.kind in ("link_up", "link_trouble", "link_recovered"):
                     say(event.text)
+            for name, st in block.status.items():
+                for _t, text in st.changes:
+                    say(f"{name}: {text}")
             problem = source.recording_error
             if problem and not state["said_recording"]:
                 state["said_recording"] = True
@@ -193,3 +198,103 @@ class _StatusLine:
             c = block.counters
             self.say(f"{self._samples} samples, {c.get('lost_frames', 0)} lost on the link, "
                      f"{c.get('bad_frames', 0)} bad frames")
+
+
+#: A live calibration gives up after this long without a standstill.
+CALIBRATE_TIMEOUT_S = 60.0
+
+
+def run_calibrate(
+    source: str | Path | None = None,
+    *,
+    port: str | None = None,
+    baud: int = DEFAULT_BAUDRATE,
+    protocol: str | None = None,
+    config: Config,
+    out: Path,
+    force: bool = False,
+    timeout_s: float = CALIBRATE_TIMEOUT_S,
+    say: Say = _quiet,
+    stop: threading.Event | None = None,
+) -> Path:
+    """Measure the IMU's mount rotation and gyro bias (the improved estimator's calibration)
+    on a recording or a live port, and write a configuration file that ``--config`` reads:
+    ``config`` with the calibration in ``[improved]`` and where it came from in
+    ``[calibration]``.  Returns the file written."""
+    import dataclasses
+    import datetime as dt
+
+    from ebike_viz.errors import OutputError
+
+    out = Path(out)
+    if out.exists() and not force:
+        raise UsageError(f"{out} already exists: choose another name, or pass --force")
+    if source is not None:
+        check_outputs([("csv", str(out))], inputs=[Path(source)])
+    # measure afresh, whatever calibration the configuration already holds
+    measure = dataclasses.replace(config, improved=dataclasses.replace(
+        config.improved, mount_calibration="auto"))
+    stop = stop or threading.Event()
+    found: dict[str, object] = {}
+
+    def on_block(block: RideBlock) -> None:
+        st = block.status.get("improved")
+        if st is not None and st.state == "calibrated" and "cal" not in found:
+            found["cal"] = st.detail
+            stop.set()
+
+    if port is not None:
+        live = LiveSource(port, baud=baud, record_dir=None, config=measure,
+                          protocol=protocol or DEFAULT_PROTOCOL)
+        say(f"calibrating on {live.description}: hold the bike still and level "
+            f"(up to {timeout_s:g} s)")
+        try:
+            run_pipeline(live, config=measure, sinks=[], estimators=["improved"],
+                         duration_s=timeout_s, stop=stop, on_block=on_block)
+        finally:
+            live.close()
+        origin = f"port {live.port}"
+    else:
+        assert source is not None
+        replay = ReplaySource(source, protocol=protocol)
+        run_pipeline(replay, config=measure, sinks=[], estimators=["improved"], stop=stop,
+                     on_block=on_block)
+        origin = str(Path(source).name)
+    cal = found.get("cal")
+    if cal is None:
+        still = measure.improved.level_calibration_s
+        where = f"within {timeout_s:g} s" if port is not None else "in the recording"
+        raise UsageError(f"no standstill of {still:g} s {where}: the bike must stand still and "
+                         "level (wheel stopped) for the calibration; nothing was written")
+    from ebike_viz.estimators.improved import Calibration
+
+    assert isinstance(cal, Calibration)
+    roll, pitch, yaw = cal.mount_deg
+    b = cal.gyro_bias_radps
+    result = dataclasses.replace(
+        config,
+        improved=dataclasses.replace(
+            config.improved, mount_calibration="given", mount_roll_deg=roll,
+            mount_pitch_deg=pitch, mount_yaw_deg=yaw, gyro_bias_forward_radps=float(b[0]),
+            gyro_bias_left_radps=float(b[1]), gyro_bias_up_radps=float(b[2])),
+        calibration=dataclasses.replace(
+            config.calibration, measured_utc=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+            source=origin, samples=int(cal.samples),
+            note=(f"still and level at {cal.time_ns * 1e-9:.1f} s of the ride"
+                  if cal.time_ns is not None else "")),
+    )
+    text = ("# ebike-viz calibration of the IMU mount and gyro bias: use it with --config "
+            f"{out.name}\n" + result.to_toml())
+    from ebike_viz.sinks.base import PendingFile
+
+    pending = PendingFile(out)
+    try:
+        pending.temp.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        pending.discard()
+        raise OutputError(f"cannot write {out}: {exc.strerror or exc}") from None
+    pending.commit()
+    say(f"mount roll {roll:+.2f}°, pitch {pitch:+.2f}°, yaw {yaw:+.2f}°; gyro bias "
+        f"{np.degrees(b[0]):+.3f}, {np.degrees(b[1]):+.3f}, {np.degrees(b[2]):+.3f} °/s "
+        f"from {cal.samples} still samples")
+    return out

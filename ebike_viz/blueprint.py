@@ -21,6 +21,8 @@ MOTION_FIRMWARE = "/motion/firmware"  # [a m/s², v m/s] from the device's estim
 ASSIST = "/assist"  # /assist/<estimator>: [command, mass, gravity, friction comp., − firmware] N
 ASSIST_FIRMWARE = "/assist/firmware"  # [the force the firmware commanded] N
 DEVICE = "/device"  # /device/<series>: extra device values (motor current, temperatures, ...)
+ESTIMATOR = "/estimator"  # /estimator/<name>: what an estimator reports (calibration: bias, mount)
+LOG_ESTIMATORS = "/log/estimators"  # estimators' state changes ("calibrating…", "calibrated: ...")
 IMU_ACCEL = "/imu/accel"  # [forward, left, up] m/s², specific force, bike frame
 IMU_GYRO = "/imu/gyro"  # [forward, left, up] deg/s, bike frame
 LINK_RATE = "/link/rate"  # [samples/s]
@@ -57,6 +59,10 @@ def device(series: str) -> str:
     return f"{DEVICE}/{series}"
 
 
+def estimator(name: str) -> str:
+    return f"{ESTIMATOR}/{name}"
+
+
 def default_blueprint(*, device_values: bool = False) -> rrb.Blueprint:
     """The layout; ``device_values`` adds a view of the device's extra series (VESC)."""
     legend = rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=True)
@@ -71,9 +77,11 @@ def default_blueprint(*, device_values: bool = False) -> rrb.Blueprint:
         rrb.TimeSeriesView(name="Raw gyro (deg/s, bike frame)", origin=IMU_GYRO,
                            plot_legend=legend),
         rrb.TimeSeriesView(name="Link health", origin="/link", plot_legend=legend),
+        rrb.TimeSeriesView(name="Estimator calibration (gyro bias deg/s, mount deg)",
+                           origin=ESTIMATOR, plot_legend=legend),
         *([rrb.TimeSeriesView(name="Device values", origin=DEVICE, plot_legend=legend)]
           if device_values else []),
-        rrb.TextLogView(name="Firmware log and link events", origin="/log"),
+        rrb.TextLogView(name="Firmware log, link and estimator events", origin="/log"),
         grid_columns=2,
         name="Signals",
     )

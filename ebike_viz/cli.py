@@ -68,8 +68,9 @@ def _viewer_options(p: argparse.ArgumentParser, *, live: bool) -> None:
     o.add_argument("--output", action="append", default=[], metavar="NAME=TARGET",
                    help="open the output NAME (csv, rrd, viewer, or one a plugin registers) at "
                         "TARGET; repeatable")
-    o.add_argument("--estimators", default="paper", metavar="LIST",
-                   help="estimators to run side by side, comma-separated (default: paper)")
+    o.add_argument("--estimators", default="paper,improved", metavar="LIST",
+                   help="estimators to run side by side, comma-separated (default: paper,improved: "
+                        "the firmware's shadow and the improved estimator)")
     o.add_argument("--protocol", metavar="NAME",
                    help="device protocol (default: ebike-v1, or what a recording says)")
 
@@ -151,6 +152,26 @@ def build_parser() -> argparse.ArgumentParser:
                           help="truth CSV path (default: beside --out)")
     simulate.add_argument("--force", action="store_true",
                           help="replace --out and --truth files that already exist")
+
+    calibrate = sub.add_parser(
+        "calibrate", parents=[common], help="measure the IMU mount and gyro bias",
+        description="Measure how the IMU sits on the bike (its mount rotation) and the gyro bias "
+                    "from a standstill, on a recording or live, and write a configuration file "
+                    "that --config reads (the improved estimator uses it from the first sample).",
+    )
+    where = calibrate.add_mutually_exclusive_group(required=True)
+    where.add_argument("source", nargs="?", type=Path,
+                       help="recording (.mcap) or raw capture (.bin) that starts standing still")
+    where.add_argument("--port", metavar="PORT", help="calibrate live on this port (or 'auto')")
+    calibrate.add_argument("--out", type=Path, default=Path("calibration.toml"),
+                           metavar="FILE.toml", help="where to write (default calibration.toml)")
+    calibrate.add_argument("--force", action="store_true", help="replace --out if it exists")
+    calibrate.add_argument("--timeout", type=_seconds, default=60.0, metavar="S",
+                           help="live: give up after S seconds without a standstill (default 60)")
+    calibrate.add_argument("--baud", type=_positive_int, default=DEFAULT_BAUDRATE,
+                           help=f"live: baud rate (default {DEFAULT_BAUDRATE})")
+    calibrate.add_argument("--protocol", metavar="NAME",
+                           help="device protocol (default: ebike-v1, or what a recording says)")
 
     sub.add_parser("ports", parents=[common], help="list serial ports and likely bikes",
                    description="List serial ports with VID:PID, serial number and description; "
@@ -336,6 +357,16 @@ def cmd_simulate(args: argparse.Namespace, config: Config, stop: threading.Event
     )
 
 
+def cmd_calibrate(args: argparse.Namespace, config: Config, stop: threading.Event) -> int:
+    from ebike_viz.app import run_calibrate
+
+    out = run_calibrate(args.source, port=args.port, baud=args.baud, protocol=args.protocol,
+                        config=config, out=args.out, force=args.force, timeout_s=args.timeout,
+                        say=_say, stop=stop)
+    print(f"wrote {out}: use it with --config {out}")
+    return EXIT_OK
+
+
 def cmd_ports(args: argparse.Namespace, config: Config, stop: threading.Event) -> int:
     from firmware_bridge.ports import ports_report
 
@@ -367,6 +398,7 @@ def cmd_evaluate(args: argparse.Namespace, config: Config, stop: threading.Event
 
 COMMANDS = {
     "live": cmd_live, "replay": cmd_replay, "simulate": cmd_simulate, "ports": cmd_ports,
+    "calibrate": cmd_calibrate,
     "inspect": cmd_inspect, "evaluate": cmd_evaluate,
 }
 
@@ -398,7 +430,7 @@ def load_plugins(specs: Sequence[str]) -> None:
 
 
 #: Commands that end cleanly on the first Ctrl-C (they take the stop event).
-_STOPPABLE = {"live", "replay"}
+_STOPPABLE = {"live", "replay", "calibrate"}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -30,11 +30,14 @@ an unknown key, a wrong type or a physically impossible value is a
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ebike_viz.errors import ConfigError
 from firmware_bridge.errors import MountError
@@ -60,7 +63,23 @@ class AssistConfig:
 
 @dataclass(frozen=True, slots=True)
 class ImuConfig:
+    """How the IMU sits on the bike: one of a signed axis permutation (``mount``), a unit
+    quaternion (w, x, y, z) or a rotation matrix (3 rows, or 9 numbers row by row), each
+    as bike = R · chip.  A phone or camera on a handlebar is never axis-aligned."""
+
     mount: str = DEFAULT_MOUNT
+    mount_quaternion: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    mount_matrix: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationInfo:
+    """Where a calibration came from (written by ``ebike-viz calibrate``; informational)."""
+
+    measured_utc: str = ""  # when, ISO 8601
+    source: str = ""  # the recording or port it was measured on
+    samples: int = 0  # still samples it used
+    note: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,10 +139,16 @@ class Config:
     imu: ImuConfig = field(default_factory=ImuConfig)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
     improved: ImprovedConfig = field(default_factory=ImprovedConfig)
+    calibration: CalibrationInfo = field(default_factory=CalibrationInfo)
 
     @property
     def imu_mount(self) -> Mount:
-        return Mount.parse(self.imu.mount)
+        imu, default = self.imu, ImuConfig()
+        if imu.mount_quaternion != default.mount_quaternion:
+            return Mount.from_quaternion(imu.mount_quaternion)
+        if imu.mount_matrix != default.mount_matrix:
+            return Mount.from_matrix(np.reshape(imu.mount_matrix, (3, 3)))
+        return Mount.parse(imu.mount)
 
     def to_toml(self) -> str:
         """The configuration as TOML text (stored in recordings' metadata)."""
@@ -135,7 +160,11 @@ class Config:
                 if isinstance(value, bool):
                     text = "true" if value else "false"
                 elif isinstance(value, str):
-                    text = f'"{value}"'
+                    text = json.dumps(value, ensure_ascii=False)  # a valid TOML basic string
+                elif isinstance(value, int):
+                    text = str(value)
+                elif isinstance(value, tuple):
+                    text = "[" + ", ".join(repr(float(v)) for v in value) + "]"
                 else:
                     text = repr(float(value))
                 lines.append(f"{f.name} = {text}")
@@ -183,10 +212,17 @@ def config_from_dict(data: dict[str, Any]) -> Config:
             raise ConfigError(
                 f"unknown config section [{name}]; known: {', '.join(f'[{s}]' for s in sections)}"
             )
+        if name == "imu" and isinstance(table, dict) and _is_rows(table.get("mount_matrix")):
+            table = {**table, "mount_matrix": [v for r in table["mount_matrix"] for v in r]}
         kwargs[name] = typed_table(type(getattr(defaults, name)), table, name)
     config = dataclasses.replace(defaults, **kwargs)
     validate(config)
     return config
+
+
+def _is_rows(value: Any) -> bool:
+    return isinstance(value, list) and len(value) == 3 and all(
+        isinstance(r, list) and len(r) == 3 for r in value)
 
 
 def typed_table(
@@ -279,10 +315,16 @@ def validate(config: Config) -> None:
     if not 0 < o.max_gap_s <= 10:
         raise ConfigError(f"observer.max_gap_s must be in (0, 10] s, got {o.max_gap_s:g}")
     _validate_improved(config.improved)
+    imu, default = config.imu, ImuConfig()
+    given = [k for k in ("mount_quaternion", "mount_matrix")
+             if getattr(imu, k) != getattr(default, k)]
+    if len(given) > 1 or (given and imu.mount != default.mount):
+        raise ConfigError("give the IMU mount once: imu.mount, imu.mount_quaternion or "
+                          "imu.mount_matrix")
     try:
-        Mount.parse(config.imu.mount)
+        config.imu_mount  # noqa: B018  (parses and validates whichever form is given)
     except MountError as exc:
-        raise ConfigError(f"imu.mount: {exc}") from None
+        raise ConfigError(f"imu.{given[0] if given else 'mount'}: {exc}") from None
 
 
 #: [improved] key → (lowest, highest, lowest allowed itself); everything else there is free.

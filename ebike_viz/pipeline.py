@@ -26,7 +26,7 @@ from typing import Protocol
 
 from ebike_viz.assist import assist_for
 from ebike_viz.config import Config
-from ebike_viz.estimators.base import DEFAULT_ESTIMATORS, make_estimators
+from ebike_viz.estimators.base import DEFAULT_ESTIMATORS, estimator_status, make_estimators
 from ebike_viz.progress import Progress
 from ebike_viz.ride import RideBlock, RideEvent
 from ebike_viz.ride.align import EstimateAligner
@@ -74,6 +74,7 @@ class Summary:
     failed_outputs: list[str] = field(default_factory=list)  # outputs that could not finish
     estimators: list[str] = field(default_factory=list)
     protocol: str = ""
+    status: dict = field(default_factory=dict)  # estimator → its EstimatorStatus at the end
 
     @property
     def ok(self) -> bool:
@@ -193,6 +194,9 @@ def run_pipeline(
         if state.t0_ns is None and len(samples):
             state.t0_ns = int(samples.time_ns[0])
         estimates = {e.name: e.process(samples) for e in runners}
+        status = {e.name: st for e in runners if (st := estimator_status(e)) is not None}
+        for name, st in status.items():
+            state.last_status[name] = st
         block = RideBlock(
             samples=samples,
             estimates=estimates,
@@ -206,6 +210,7 @@ def run_pipeline(
             events=tuple(events),
             reboots_ns=tel.reboot_times_ns,
             series=tel.series,
+            status=status,
             counters=stream.counters.as_dict(),
             device=stream.device,
             wall_from_mono_ns=state.wall_from_mono,
@@ -271,6 +276,8 @@ def run_pipeline(
     summary.counters = c.as_dict()
     summary.notes[:0] = list(source.notes)
     summary.outputs = [path for s in sinks for path in s.outputs]
+    summary.status = dict(state.last_status)
+    summary.notes += [f"{name}: {st.text}" for name, st in state.last_status.items()]
     return summary
 
 
@@ -316,6 +323,7 @@ class _RunState:
     samples: int = 0
     wall_from_mono: int | None = None
     app_skipped_frames: int = 0  # sequence gaps left by reads the app itself dropped
+    last_status: dict = field(default_factory=dict)  # estimator → its last EstimatorStatus
 
     def note(self, block: RideBlock) -> None:
         n = len(block.samples)

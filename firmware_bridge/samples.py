@@ -53,8 +53,52 @@ class Mount:
         canonical = ",".join(("-" if p.startswith("-") else "+") + p.lstrip("+-") for p in parts)
         return cls(canonical, matrix)
 
+    @classmethod
+    def from_matrix(cls, matrix: object) -> Mount:
+        """Any proper rotation ``bike = matrix @ chip``; raises :class:`MountError` otherwise."""
+        try:
+            m = np.asarray(matrix, float)
+        except (TypeError, ValueError):
+            raise MountError("the mount matrix must be 3 rows of 3 numbers") from None
+        if m.shape != (3, 3) or not np.all(np.isfinite(m)):
+            raise MountError("the mount matrix must be 3 rows of 3 finite numbers")
+        if not np.allclose(m @ m.T, np.eye(3), atol=1e-4):
+            raise MountError("the mount matrix is not a rotation: its rows must be orthonormal "
+                             "(to 1e-4)")
+        if np.linalg.det(m) < 0:
+            raise MountError("the mount matrix is a mirror image (determinant −1), not a rotation")
+        u, _, vt = np.linalg.svd(m)  # the nearest exact rotation
+        m = u @ vt
+        text = "matrix " + ",".join(f"{v:.6g}" for v in m.reshape(-1))
+        return cls(text, m)
+
+    @classmethod
+    def from_quaternion(cls, q: object) -> Mount:
+        """A rotation ``bike = R(q) @ chip`` from a unit quaternion (w, x, y, z)."""
+        try:
+            w, x, y, z = (float(v) for v in q)  # type: ignore[attr-defined]
+        except (TypeError, ValueError):
+            raise MountError("the mount quaternion must be 4 numbers w, x, y, z") from None
+        norm = float(np.sqrt(w * w + x * x + y * y + z * z))
+        if not np.isfinite(norm) or abs(norm - 1.0) > 1e-3:
+            raise MountError(f"the mount quaternion must have length 1 (it has {norm:.6g})")
+        w, x, y, z = w / norm, x / norm, y / norm, z / norm
+        m = np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ])
+        return cls.from_matrix(m)
+
+    @property
+    def is_permutation(self) -> bool:
+        m = self.bike_from_chip
+        return bool(np.all((np.abs(m) < 1e-12) | (np.abs(np.abs(m) - 1) < 1e-12)))
+
     def to_bike(self, chip: np.ndarray) -> np.ndarray:
         """Rotate ``(n, 3)`` chip-axis vectors into the bike frame."""
+        if not self.is_permutation:
+            return np.asarray(chip) @ self.bike_from_chip.T
         # a signed permutation: gather and flip, far cheaper than a (n,3)@(3,3) matmul
         axis = np.argmax(np.abs(self.bike_from_chip), axis=1)
         sign = self.bike_from_chip[np.arange(3), axis]

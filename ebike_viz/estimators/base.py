@@ -73,6 +73,24 @@ class Estimates(ColumnBatch):
         return np.column_stack([self.gravity_mps2, self.a_lpf_mps2, self.speed_mps])
 
 
+@dataclass(frozen=True, slots=True)
+class EstimatorStatus:
+    """What an estimator says about itself, for the viewer and the log (optional).
+
+    ``state`` is a short word (e.g. ``calibrating``); ``text`` one line for people;
+    ``values`` numbers plotted over time (names carry their units, e.g.
+    ``gyro_bias_fwd_dps``); ``changes`` the ``(sample time ns, text)`` of every change
+    of state since the last report, which the log shows at their own times;
+    ``detail`` the estimator's own object (e.g. its calibration) for tools that know it.
+    """
+
+    state: str
+    text: str
+    values: dict[str, float]
+    changes: tuple[tuple[int, str], ...] = ()
+    detail: object = None
+
+
 @runtime_checkable
 class Estimator(Protocol):
     """A stateful estimator: ``process(chunk)`` returns one row of estimates per sample."""
@@ -86,12 +104,19 @@ class Estimator(Protocol):
         ...
 
 
+def estimator_status(estimator: Estimator) -> EstimatorStatus | None:
+    """The estimator's :class:`EstimatorStatus` if it reports one (``status()``), else None."""
+    status = getattr(estimator, "status", None)
+    return status() if callable(status) else None
+
+
 EstimatorFactory = Callable[[Config], Estimator]
 
 _REGISTRY: dict[str, EstimatorFactory] = {}
 ENTRY_POINT_GROUP = "ebike_viz.estimators"
-#: What ``live`` and ``replay`` run unless ``--estimators`` says otherwise.
-DEFAULT_ESTIMATORS = ("paper",)
+#: What ``live`` and ``replay`` run unless ``--estimators`` says otherwise: the firmware's
+#: shadow (the paper's observer, exactly) and the improved estimator beside it.
+DEFAULT_ESTIMATORS = ("paper", "improved")
 
 
 class UnknownEstimatorError(UsageError):
@@ -162,6 +187,15 @@ def restart_mask(time_ns: np.ndarray, segment: np.ndarray, *, prev_time_ns: int 
 
 
 __all__ = [
-    "DEFAULT_ESTIMATORS", "Estimates", "Estimator", "SampleChunk", "UnknownEstimatorError",
-    "estimator_names", "make_estimators", "register_estimator", "restart_mask",
+    "DEFAULT_ESTIMATORS",
+    "Estimates",
+    "Estimator",
+    "EstimatorStatus",
+    "SampleChunk",
+    "UnknownEstimatorError",
+    "estimator_names",
+    "estimator_status",
+    "make_estimators",
+    "register_estimator",
+    "restart_mask",
 ]

@@ -27,7 +27,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ebike_viz.config import Config
-from ebike_viz.estimators.base import Estimates, SampleChunk, register_estimator, restart_mask
+from ebike_viz.estimators.base import (
+    Estimates,
+    EstimatorStatus,
+    SampleChunk,
+    register_estimator,
+    restart_mask,
+)
 from ebike_viz.frames import world_from_bike
 from firmware_bridge.columns import column
 from firmware_bridge.messages import Status
@@ -159,6 +165,7 @@ class ImprovedEstimator:
         self._set_calibration(calibration)
         self._prev_time_ns: int | None = None
         self._prev_segment: int | None = None
+        self._changes: list[tuple[int, str]] = []
 
     # -- the Estimator protocol ------------------------------------------------------------------
 
@@ -189,6 +196,7 @@ class ImprovedEstimator:
         if n:
             self._prev_time_ns = int(t[-1])
             self._prev_segment = int(segment[-1])
+            self._note_changes(t, flags[1])
         return ImprovedEstimates(g, cols[0], cols[1], cols[2], cols[3], cols[4], cols[5],
                                  restart, flags[0], flags[1])
 
@@ -204,6 +212,49 @@ class ImprovedEstimator:
             int(ct[k.T_LEVEL]) if ct[k.T_LEVEL] >= 0 else None, int(c[k.C_LEVEL_N]),
             int(c[k.C_BIAS_N]), int(ct[k.T_BIAS]) if ct[k.T_BIAS] >= 0 else None,
         )
+
+    def _note_changes(self, t: np.ndarray, calibrating: np.ndarray) -> None:
+        """Remember when the calibration state changed in this chunk (for :meth:`status`)."""
+        state = self.calibration.state
+        first = self._reported is None
+        flips = np.flatnonzero(calibrating[1:] != calibrating[:-1]) + 1
+        if first or (self._reported == "calibrating") != bool(calibrating[0]):
+            flips = np.concatenate([[0], flips])
+        for k in flips.tolist():
+            now = "calibrating" if calibrating[k] else state
+            self._changes.append((int(t[k]), self._text(now)))
+        self._reported = state
+
+    _reported: str | None = None
+
+    def _text(self, state: str) -> str:
+        cal = self.calibration
+        if state == "calibrating":
+            return ("calibrating… (mount: waiting for a standstill of "
+                    f"{self.config.improved.level_calibration_s:g} s, hold the bike still and level)")
+        roll, pitch, yaw = cal.mount_deg
+        bias = np.degrees(cal.gyro_bias_radps)
+        how = "given" if state == "given" else (
+            f"measured at {cal.time_ns * 1e-9:.1f} s from {cal.samples} samples"
+            if cal.time_ns is not None else "measured")
+        return (f"calibrated ({how}): mount roll {roll:+.2f}°, pitch {pitch:+.2f}°, "
+                f"yaw {yaw:+.2f}°; gyro bias {bias[0]:+.3f}, {bias[1]:+.3f}, {bias[2]:+.3f} °/s")
+
+    def status(self) -> EstimatorStatus:
+        """The calibration for the viewer and the log: state, mount rotation, gyro bias, and
+        the changes of state since the last call."""
+        cal = self.calibration
+        roll, pitch, yaw = cal.mount_deg
+        bias_dps = np.degrees(cal.gyro_bias_radps)
+        text = self._text(cal.state)
+        changes, self._changes = tuple(self._changes), []
+        values = {
+            "gyro_bias_fwd_dps": float(bias_dps[0]), "gyro_bias_left_dps": float(bias_dps[1]),
+            "gyro_bias_up_dps": float(bias_dps[2]), "mount_roll_deg": roll,
+            "mount_pitch_deg": pitch, "mount_yaw_deg": yaw,
+            "calibrating": 1.0 if cal.state == "calibrating" else 0.0,
+        }
+        return EstimatorStatus(cal.state, text, values, changes, cal)
 
     def reset_calibration(self) -> None:
         """Back to the calibration the estimator was built with (e.g. after re-mounting the IMU)."""

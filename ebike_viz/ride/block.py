@@ -9,7 +9,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ebike_viz.assist import AssistForces
-from ebike_viz.estimators.base import Estimates
+from ebike_viz.estimators.base import Estimates, EstimatorStatus
 from firmware_bridge.decoders import DeviceInfo, Series, TimedMessage
 from firmware_bridge.samples import EstimateSamples, SensorSamples
 
@@ -41,6 +41,7 @@ class RideBlock:
     events: tuple[RideEvent, ...] = ()
     reboots_ns: tuple[int, ...] = ()  # firmware times where a reboot started a new segment
     series: tuple[Series, ...] = ()  # extra device values
+    status: Mapping[str, EstimatorStatus] = field(default_factory=dict)  # at the block's end
     counters: dict[str, int] = field(default_factory=dict)
     device: DeviceInfo | None = None  # what the device last said about itself
     wall_from_mono_ns: int | None = None  # live: host wall-clock ns = host monotonic ns + this

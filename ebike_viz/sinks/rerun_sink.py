@@ -437,6 +437,15 @@ class RerunSink(Sink):
                                          f"{name} − firmware"],
                        [c1, (235, 120, 120), (120, 150, 235), (100, 200, 120), (170, 60, 200)]),
             ]
+        for name, st in block.status.items():
+            key = f"status:{name}"
+            if key in self._seen or not st.values:
+                continue
+            self._seen.add(key)
+            names = [f"{k} ({name})" for k in st.values]
+            out.append(_lines(bp.estimator(name), names,
+                              [_PALETTE[k % len(_PALETTE)][k // len(_PALETTE) % 2]
+                               for k in range(len(names))]))
         for series in block.series:
             key = f"series:{series.name}"
             if key in self._seen:
@@ -502,6 +511,7 @@ class RerunSink(Sink):
             scalars(bp.IMU_ACCEL, s.accel_mps2)
             scalars(bp.IMU_GYRO, deg(s.gyro_radps))
             self._last_sample_ns = int(s.time_ns[-1])
+            out += self._status(block)
             out += self._link_rows(self._health.push(s, block.t0_ns))
             if block.primary is not None:
                 out += self._poses(block)
@@ -529,6 +539,23 @@ class RerunSink(Sink):
             out.append(("columns", bp.LOG_LINK, self._times(block, t), rr.TextLog.columns(
                 text=["firmware reboot: clock and sequence restarted, estimators restarted"] * len(t),
                 level=[rr.TextLogLevel.WARN] * len(t))))
+        return out
+
+    def _status(self, block: RideBlock) -> list[Command]:
+        """Each estimator's reported values (one row per block, at its last sample) and a log
+        line whenever its text changes."""
+        out: list[Command] = []
+        t_end = np.array([block.samples.time_ns[-1]], np.int64)
+        for name, st in block.status.items():
+            if st.values:
+                out.append(_batch(bp.estimator(name), self._time_arrays(block, t_end), rr.Scalars,
+                                  scalars=np.array([list(st.values.values())], float)))
+            if st.changes:
+                t = np.array([c[0] for c in st.changes], np.int64)
+                out.append(("columns", bp.LOG_ESTIMATORS, self._times(block, t),
+                            rr.TextLog.columns(
+                                text=[printable(f"{name}: {c[1]}") for c in st.changes],
+                                level=[rr.TextLogLevel.INFO] * len(t))))
         return out
 
     def _events(self, block: RideBlock) -> list[Command]:
