@@ -1,0 +1,341 @@
+"""Build the C firmware kit for this host and call it through ctypes.
+
+Used by ``tests/firmware``, ``benchmarks/bench_firmware.py`` and the test-vector
+script; shaped so that a simulator can use the C observer as its firmware
+(``CObserver.step`` one sample at a time, ``CObserver.run`` a whole batch).
+
+    lib = CKit.build("float", out_dir)          # cc -std=c99 ... -shared, then ctypes
+    obs = lib.observer(Config(), nominal_step_us=10_000)
+    outputs = obs.run(c_samples(samples))       # numpy structured array, one row per sample
+
+``variant`` is ``float`` (the default firmware build), ``double``
+(``-DEBIKE_USE_DOUBLE``) or either with ``-fault`` appended, which builds
+with ``-DEBIKE_FAULT_FLIP_CENTRIPETAL`` (a deliberately wrong sign, for the
+test that proves the agreement test can fail).  No I/O beyond running the
+compiler; errors are :class:`CKitError`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+FIRMWARE_DIR = Path(__file__).resolve().parent
+SOURCES = ("ebike_link.c", "ebike_estimator.c", "host/ebike_abi.c")
+HEADERS = ("ebike_real.h", "ebike_link.h", "ebike_estimator.h")
+#: The flags the kit must compile cleanly with (issue 13), plus what a shared library needs.
+STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
+VARIANTS = {
+    "float": (),
+    "double": ("-DEBIKE_USE_DOUBLE",),
+    "float-fault": ("-DEBIKE_FAULT_FLIP_CENTRIPETAL",),
+    "double-fault": ("-DEBIKE_USE_DOUBLE", "-DEBIKE_FAULT_FLIP_CENTRIPETAL"),
+}
+
+SAMPLE_SPEED_STALE = 0x01
+SAMPLE_NEW_SEGMENT = 0x02
+STATUS_SPEED_STALE = 0x04  # SENSOR status bit 2
+
+OUTPUT_FIELDS = ("g_s", "a_lpf", "v", "roll_rad", "pitch_rad", "yaw_rate_radps", "accel_mps2",
+                 "mass_N", "gravity_N", "friction_N", "demand_N", "motor_force_N", "restart")
+
+
+class CKitError(RuntimeError):
+    """The C kit cannot be built or does not match these bindings."""
+
+
+def find_compiler() -> str | None:
+    """The host C compiler: ``$CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH."""
+    names = [os.environ["CC"]] if os.environ.get("CC") else ["cc", "gcc", "clang"]
+    for name in names:
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def compile_shared(variant: str, out_dir: Path, *, extra: tuple[str, ...] = ()) -> Path:
+    """Compile the kit into ``out_dir/libebike_<variant>.so`` with the strict flags."""
+    if variant not in VARIANTS:
+        raise CKitError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
+    cc = find_compiler()
+    if cc is None:
+        raise CKitError("no C compiler found (set CC, or install cc/gcc/clang)")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / f"libebike_{variant}.so"
+    cmd = [cc, *STRICT_FLAGS, "-fPIC", "-shared", *VARIANTS[variant], *extra,
+           *(str(FIRMWARE_DIR / s) for s in SOURCES), "-o", str(out), "-lm"]
+    run = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if run.returncode != 0:
+        raise CKitError(f"{' '.join(cmd)} failed:\n{run.stdout}{run.stderr}")
+    return out
+
+
+def compile_program(sources: list[Path], out: Path, *, defines: tuple[str, ...] = ()) -> Path:
+    """Compile a small host program (e.g. test_vectors/check.c) against the kit."""
+    cc = find_compiler()
+    if cc is None:
+        raise CKitError("no C compiler found (set CC, or install cc/gcc/clang)")
+    cmd = [cc, *STRICT_FLAGS, *defines, f"-I{FIRMWARE_DIR}", *map(str, sources),
+           str(FIRMWARE_DIR / "ebike_estimator.c"), "-o", str(out), "-lm"]
+    run = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if run.returncode != 0:
+        raise CKitError(f"{' '.join(cmd)} failed:\n{run.stdout}{run.stderr}")
+    return out
+
+
+def sample_dtype(real: type) -> np.dtype:
+    """``ebike_sample`` as a numpy record (C layout: aligned, padded)."""
+    return np.dtype([("t_us", "<u4"), ("accel_mps2", real, (3,)), ("gyro_radps", real, (3,)),
+                     ("speed_mps", real), ("flags", "u1")], align=True)
+
+
+def outputs_dtype(real: type) -> np.dtype:
+    """``ebike_outputs`` as a numpy record."""
+    fields: list[tuple] = [("g_s", real, (3,))]
+    fields += [(name, real) for name in OUTPUT_FIELDS[1:-1]]
+    fields.append(("restart", "u1"))
+    return np.dtype(fields, align=True)
+
+
+def _config_struct(real: type) -> type[ctypes.Structure]:
+    r = ctypes.c_float if real is np.float32 else ctypes.c_double
+
+    class CConfig(ctypes.Structure):
+        _fields_ = [
+            ("total_mass_kg", r), ("bike_mass_kg", r), ("sensor_to_rear_axle_m", r),
+            ("assist_ratio", r), ("rolling_coeff", r), ("compensation_mass_fraction", r),
+            ("max_force_N", r), ("min_speed_mps", r), ("alpha_rad_s", r),
+            ("pole_radius_rad_s", r), ("max_gap_s", r), ("nominal_step_us", ctypes.c_uint32),
+            ("allow_regen", ctypes.c_uint8),
+        ]
+
+    return CConfig
+
+
+class CLink(ctypes.Structure):
+    _fields_ = [("seq", ctypes.c_uint16), ("hello_sent", ctypes.c_uint8)]
+
+
+class CHello(ctypes.Structure):
+    _fields_ = [
+        ("firmware_version", ctypes.c_uint16), ("sample_rate_hz", ctypes.c_uint16),
+        ("wheel_circumference_mm", ctypes.c_uint16), ("ticks_per_rev", ctypes.c_uint16),
+        ("flags", ctypes.c_uint8), ("device_name", ctypes.c_char_p), ("boot_id", ctypes.c_uint32),
+    ]
+
+
+class CSensor(ctypes.Structure):
+    _fields_ = [
+        ("acc", ctypes.c_int16 * 3), ("gyr", ctypes.c_int16 * 3),
+        ("wheel_speed_mm_s", ctypes.c_uint16), ("wheel_ticks", ctypes.c_uint16),
+        ("motor_force_dN", ctypes.c_int16), ("ranges", ctypes.c_uint8), ("status", ctypes.c_uint8),
+    ]
+
+
+class CEstimate(ctypes.Structure):
+    _fields_ = [
+        ("g_s_mm_s2", ctypes.c_int16 * 3), ("a_lpf_mm_s2", ctypes.c_int16),
+        ("v_mm_s", ctypes.c_int16), ("accel_mm_s2", ctypes.c_int16),
+        ("roll_cdeg", ctypes.c_int16), ("pitch_cdeg", ctypes.c_int16),
+    ]
+
+
+_FRAME_MAX = 259
+_SIZE_T = ctypes.c_size_t
+_U8P = ctypes.POINTER(ctypes.c_uint8)
+
+
+@dataclass(frozen=True)
+class Layout:
+    real: type  # np.float32 or np.float64
+    sample: np.dtype
+    outputs: np.dtype
+    observer_size: int
+    coef_offset: int  # bytes of ebike_observer before its step-coefficient slots
+
+
+class CKit:
+    """One loaded build of the kit (``float`` or ``double``)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.lib = ctypes.CDLL(str(self.path))
+        lib = self.lib
+        lib.ebike_abi_size.restype = _SIZE_T
+        lib.ebike_abi_size.argtypes = [ctypes.c_int]
+        real_size = lib.ebike_abi_size(0)
+        real = {4: np.float32, 8: np.float64}.get(real_size)
+        if real is None:
+            raise CKitError(f"sizeof(ebike_real) = {real_size}")
+        self.layout = Layout(real, sample_dtype(real), outputs_dtype(real), lib.ebike_abi_size(4),
+                             lib.ebike_abi_size(9))
+        self.Config = _config_struct(real)
+        expected = {1: ctypes.sizeof(self.Config), 2: self.layout.sample.itemsize,
+                    3: self.layout.outputs.itemsize, 5: ctypes.sizeof(CLink),
+                    6: ctypes.sizeof(CHello), 7: ctypes.sizeof(CSensor),
+                    8: ctypes.sizeof(CEstimate)}
+        for what, size in expected.items():
+            if lib.ebike_abi_size(what) != size:
+                raise CKitError(f"struct {what}: C has {lib.ebike_abi_size(what)} bytes, "
+                                f"the binding {size}: ckit.py is out of date")
+        vp = ctypes.c_void_p
+        lib.ebike_observer_init.restype = ctypes.c_int
+        lib.ebike_observer_init.argtypes = [vp, ctypes.POINTER(self.Config)]
+        lib.ebike_observer_step.restype = None
+        lib.ebike_observer_step.argtypes = [vp, vp, vp]
+        lib.ebike_observer_run.restype = _SIZE_T
+        lib.ebike_observer_run.argtypes = [vp, _SIZE_T, vp, vp]
+        lib.ebike_observer_reset.restype = None
+        lib.ebike_observer_reset.argtypes = [vp]
+        lib.ebike_crc16.restype = ctypes.c_uint16
+        lib.ebike_crc16.argtypes = [ctypes.c_char_p, _SIZE_T]
+        lib.ebike_cobs_encode.restype = _SIZE_T
+        lib.ebike_cobs_encode.argtypes = [ctypes.c_char_p, _SIZE_T, _U8P, _SIZE_T]
+        lib.ebike_cobs_decode.restype = _SIZE_T
+        lib.ebike_cobs_decode.argtypes = [ctypes.c_char_p, _SIZE_T, _U8P, _SIZE_T]
+        lib.ebike_frame_payload.restype = _SIZE_T
+        lib.ebike_frame_payload.argtypes = [ctypes.c_char_p, _SIZE_T, _U8P, _SIZE_T]
+        lib.ebike_link_init.restype = None
+        lib.ebike_link_init.argtypes = [ctypes.POINTER(CLink)]
+        link = ctypes.POINTER(CLink)
+        for name, msg in (("hello", CHello), ("hello_v10", CHello), ("sensor", CSensor),
+                          ("estimate", CEstimate)):
+            fn = getattr(lib, f"ebike_link_{name}")
+            fn.restype = _SIZE_T
+            fn.argtypes = [link, ctypes.c_uint32, ctypes.POINTER(msg), _U8P, _SIZE_T]
+        lib.ebike_link_log.restype = _SIZE_T
+        lib.ebike_link_log.argtypes = [link, ctypes.c_uint32, ctypes.c_uint8, ctypes.c_char_p,
+                                       _SIZE_T, _U8P, _SIZE_T]
+
+    @classmethod
+    def build(cls, variant: str, out_dir: Path) -> CKit:
+        return cls(compile_shared(variant, out_dir))
+
+    # -- link ---------------------------------------------------------------------------------
+
+    def crc16(self, data: bytes) -> int:
+        return int(self.lib.ebike_crc16(data, len(data)))
+
+    def cobs_encode(self, data: bytes, cap: int | None = None) -> bytes | None:
+        cap = len(data) + 2 + len(data) // 254 if cap is None else cap
+        out = (ctypes.c_uint8 * max(cap, 1))()
+        n = self.lib.ebike_cobs_encode(data, len(data), out, cap)
+        return None if n == 0 and (data or cap < 1) else bytes(out[:n])
+
+    def cobs_decode(self, data: bytes) -> bytes | None:
+        out = (ctypes.c_uint8 * max(len(data), 1))()
+        n = self.lib.ebike_cobs_decode(data, len(data), out, len(data))
+        return None if n == ctypes.c_size_t(-1).value else bytes(out[:n])
+
+    def frame_payload(self, payload: bytes, cap: int = _FRAME_MAX) -> bytes:
+        out = (ctypes.c_uint8 * max(cap, 1))()
+        return bytes(out[: self.lib.ebike_frame_payload(payload, len(payload), out, cap)])
+
+    def link(self, seq: int = 0, *, hello_sent: bool = False) -> CLink:
+        link = CLink()
+        self.lib.ebike_link_init(ctypes.byref(link))
+        link.seq = seq
+        link.hello_sent = int(hello_sent)
+        return link
+
+    def build_frame(self, link: CLink, kind: str, t_us: int, *args: object,
+                    cap: int = _FRAME_MAX) -> bytes:
+        """Call ``ebike_link_<kind>``; b"" where the C builder returned 0."""
+        out = (ctypes.c_uint8 * max(cap, 1))()
+        fn = getattr(self.lib, f"ebike_link_{kind}")
+        if kind == "log":
+            level, text = args
+            n = fn(ctypes.byref(link), t_us, level, text, len(text), out, cap)
+        else:
+            (msg,) = args
+            n = fn(ctypes.byref(link), t_us, ctypes.byref(msg), out, cap)
+        return bytes(out[:n])
+
+    # -- observer -----------------------------------------------------------------------------
+
+    def config(self, config: object | None = None, *, nominal_step_us: int = 10_000) -> object:
+        """``ebike_config`` from an ``ebike_viz.config.Config`` (defaults when None)."""
+        if config is None:
+            from ebike_viz.config import Config
+
+            config = Config()
+        b, a, o = config.bike, config.assist, config.observer
+        return self.Config(
+            b.total_mass_kg, b.bike_mass_kg, b.sensor_to_rear_axle_m, a.assist_ratio,
+            a.rolling_coeff, a.compensation_mass_fraction, a.max_force_N, a.min_speed_mps,
+            o.alpha_rad_s, o.pole_radius_rad_s, o.max_gap_s, nominal_step_us, int(a.allow_regen),
+        )
+
+    def observer(self, config: object | None = None, *, nominal_step_us: int = 10_000
+                 ) -> CObserver:
+        return CObserver(self, self.config(config, nominal_step_us=nominal_step_us))
+
+
+class CObserver:
+    """An ``ebike_observer`` in host memory: ``step`` one sample or ``run`` many."""
+
+    def __init__(self, kit: CKit, config: object) -> None:
+        self.kit = kit
+        # numpy memory: 8-byte aligned, like a static ebike_observer on the device
+        self._mem_array = np.zeros(-(-kit.layout.observer_size // 8), np.float64)
+        self._mem = self._mem_array.ctypes.data
+        rc = kit.lib.ebike_observer_init(self._mem, ctypes.byref(config))
+        if rc != 0:
+            raise CKitError(f"ebike_observer_init returned {rc}")
+
+    def reset(self) -> None:
+        self.kit.lib.ebike_observer_reset(self._mem)
+
+    def run(self, samples: np.ndarray) -> np.ndarray:
+        """Step through ``samples`` (a ``sample_dtype`` array); one outputs row per sample."""
+        if samples.dtype != self.kit.layout.sample:
+            raise CKitError(f"samples are {samples.dtype}, this build takes {self.kit.layout.sample}"
+                            " (c_samples(..., real=kit.layout.real))")
+        samples = np.ascontiguousarray(samples)
+        out = np.zeros(samples.shape[0], self.kit.layout.outputs)
+        self.kit.lib.ebike_observer_run(self._mem, samples.shape[0], samples.ctypes.data,
+                                        out.ctypes.data)
+        return out
+
+    def step(self, sample: np.ndarray) -> np.ndarray:
+        """One sample (a ``sample_dtype`` scalar or 1-row array) through ebike_observer_step."""
+        s = np.ascontiguousarray(np.reshape(sample, 1))
+        if s.dtype != self.kit.layout.sample:
+            raise CKitError(f"sample is {s.dtype}, this build takes {self.kit.layout.sample}")
+        out = np.zeros(1, self.kit.layout.outputs)
+        self.kit.lib.ebike_observer_step(self._mem, s.ctypes.data, out.ctypes.data)
+        return out[0]
+
+
+def c_samples(samples: object, real: type = np.float64) -> np.ndarray:
+    """``ebike_sample`` rows from SI samples (``firmware_bridge.samples.SensorSamples``).
+
+    t_us is the firmware clock mod 2^32 (as the device has it); a new segment
+    (reboot) sets EBIKE_SAMPLE_NEW_SEGMENT; status bit 2 sets SPEED_STALE.
+    """
+    time_ns = np.asarray(samples.time_ns, np.int64)
+    if np.any(time_ns % 1000):
+        raise ValueError("firmware times must be whole microseconds")
+    n = time_ns.size
+    rows = np.zeros(n, sample_dtype(real))
+    rows["t_us"] = (time_ns // 1000) % (1 << 32)
+    rows["accel_mps2"] = samples.accel_mps2
+    rows["gyro_radps"] = samples.gyro_radps
+    speed = getattr(samples, "speed_mps", None)
+    rows["speed_mps"] = speed if speed is not None else samples.wheel_speed_mps
+    segment = np.asarray(samples.segment)
+    flags = np.zeros(n, np.uint8)
+    if n:
+        flags[1:][segment[1:] != segment[:-1]] |= SAMPLE_NEW_SEGMENT
+    status = getattr(samples, "status", None)
+    if status is not None:
+        flags[(np.asarray(status) & STATUS_SPEED_STALE) != 0] |= SAMPLE_SPEED_STALE
+    rows["flags"] = flags
+    return rows

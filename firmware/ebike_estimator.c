@@ -1,0 +1,504 @@
+/*
+ * ebike_estimator.c - the paper's observer and the assist command
+ * (ebike_estimator.h; the math: docs/observer.md, the firmware notes:
+ * docs/firmware.md). Portable C99, no malloc, libm only.
+ */
+#include "ebike_estimator.h"
+
+#include <string.h>
+
+typedef ebike_real real;
+typedef ebike_cplx cplx;
+
+#define R(x) EBIKE_C(x)
+#define GRAVITY ((real)EBIKE_GRAVITY_MPS2)
+
+/* -- complex helpers (no <complex.h>: not every embedded libm has it) ---------------------- */
+
+static cplx cx(real re, real im)
+{
+    cplx z;
+    z.re = re;
+    z.im = im;
+    return z;
+}
+
+static cplx c_add(cplx a, cplx b) { return cx(a.re + b.re, a.im + b.im); }
+static cplx c_sub(cplx a, cplx b) { return cx(a.re - b.re, a.im - b.im); }
+static cplx c_mul(cplx a, cplx b)
+{
+    return cx(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re);
+}
+static cplx c_scale(cplx a, real s) { return cx(a.re * s, a.im * s); }
+static cplx c_conj(cplx a) { return cx(a.re, -a.im); }
+static cplx c_div(cplx a, cplx b)
+{
+    real d = b.re * b.re + b.im * b.im;
+    return cx((a.re * b.re + a.im * b.im) / d, (a.im * b.re - a.re * b.im) / d);
+}
+static real c_abs2(cplx a) { return a.re * a.re + a.im * a.im; }
+
+/* e^z */
+static cplx c_exp(cplx z)
+{
+    real m = R_EXP(z.re);
+    return cx(m * R_COS(z.im), m * R_SIN(z.im));
+}
+
+/* e^z - 1 without cancellation for small |z|: expm1(x) cos y - 2 sin^2(y/2) + i e^x sin y. */
+static cplx c_expm1(cplx z)
+{
+    real s = R_SIN(R(0.5) * z.im);
+    return cx(R_EXPM1(z.re) * R_COS(z.im) - R(2.0) * s * s, R_EXP(z.re) * R_SIN(z.im));
+}
+
+/* phi(lambda, h) = (e^{lambda h} - 1) / lambda */
+static cplx c_phi(cplx lambda, real h)
+{
+    return c_div(c_expm1(c_scale(lambda, h)), lambda);
+}
+
+/* -- configuration --------------------------------------------------------------------------- */
+
+void ebike_config_default(ebike_config *cfg)
+{
+    cfg->total_mass_kg = R(96.0);
+    cfg->bike_mass_kg = R(26.0);
+    cfg->sensor_to_rear_axle_m = R(0.5);
+    cfg->assist_ratio = R(0.244);
+    cfg->rolling_coeff = R(0.015);
+    cfg->compensation_mass_fraction = R(0.9);
+    cfg->max_force_N = R(120.0);
+    cfg->min_speed_mps = R(0.5);
+    cfg->alpha_rad_s = R(1.0);
+    cfg->pole_radius_rad_s = R(1.0);
+    cfg->max_gap_s = R(0.5);
+    cfg->nominal_step_us = 10000u;
+    cfg->allow_regen = 0;
+}
+
+int ebike_config_check(const ebike_config *cfg)
+{
+    /* The rules of ebike_viz.config.validate, in its order; written so that NaN fails. */
+    if (cfg == NULL) {
+        return EBIKE_ERR_NULL;
+    }
+    if (!(cfg->total_mass_kg > 0) || !(cfg->bike_mass_kg > 0) ||
+        !(cfg->bike_mass_kg < cfg->total_mass_kg)) {
+        return EBIKE_ERR_MASS;
+    }
+    if (!(cfg->sensor_to_rear_axle_m >= 0 && cfg->sensor_to_rear_axle_m <= 3)) {
+        return EBIKE_ERR_ELL;
+    }
+    if (!(cfg->assist_ratio >= 0 && cfg->assist_ratio < cfg->bike_mass_kg / cfg->total_mass_kg)) {
+        return EBIKE_ERR_ASSIST_RATIO;
+    }
+    if (!(cfg->rolling_coeff >= 0 && cfg->rolling_coeff < 1) ||
+        !(cfg->compensation_mass_fraction >= 0 && cfg->compensation_mass_fraction <= 1) ||
+        !(cfg->max_force_N > 0) || !(cfg->min_speed_mps >= 0)) {
+        return EBIKE_ERR_ASSIST;
+    }
+    if (!(cfg->alpha_rad_s > 0 && cfg->alpha_rad_s <= 100) ||
+        !(cfg->pole_radius_rad_s > 0 && cfg->pole_radius_rad_s <= 100) ||
+        !(cfg->max_gap_s > 0)) {
+        return EBIKE_ERR_OBSERVER;
+    }
+    if (cfg->nominal_step_us == 0) {
+        return EBIKE_ERR_RATE;
+    }
+    return EBIKE_OK;
+}
+
+/* -- assist command, eq. (2) ----------------------------------------------------------------- */
+
+void ebike_assist_init(ebike_assist *a, const ebike_config *cfg)
+{
+    a->mass_gain = cfg->assist_ratio * cfg->total_mass_kg;
+    a->comp_mass = cfg->compensation_mass_fraction * cfg->total_mass_kg;
+    a->friction_gain = cfg->rolling_coeff * a->comp_mass;
+    a->max_force_N = cfg->max_force_N;
+    a->min_speed_mps = cfg->min_speed_mps;
+    a->lower_N = cfg->allow_regen ? -cfg->max_force_N : R(0.0);
+}
+
+void ebike_assist_command(const ebike_assist *a, ebike_real accel_mps2, ebike_real g_s3_mps2,
+                          ebike_real wheel_speed_mps, ebike_outputs *out)
+{
+    real n2 = GRAVITY * GRAVITY - g_s3_mps2 * g_s3_mps2;
+    real command;
+    out->mass_N = a->mass_gain * accel_mps2;
+    out->gravity_N = -a->comp_mass * g_s3_mps2;
+    out->friction_N = a->friction_gain * R_SQRT(n2 > 0 ? n2 : R(0.0));
+    out->demand_N = out->mass_N + out->gravity_N + out->friction_N;
+    /* In ebike_viz.assist's order: no assist when (nearly) stopped, then the clip. */
+    command = wheel_speed_mps >= a->min_speed_mps ? out->demand_N : R(0.0);
+    if (command < a->lower_N) {
+        command = a->lower_N;
+    }
+    if (command > a->max_force_N) {
+        command = a->max_force_N;
+    }
+    out->motor_force_N = command;
+}
+
+/* -- gain design (eq. 13-15, docs/observer.md section 3) ------------------------------------- */
+
+/* c = a x b for complex 3-vectors (bilinear: c.a = c.b = 0 without conjugation). */
+static void c_cross(const cplx a[3], const cplx b[3], cplx c[3])
+{
+    c[0] = c_sub(c_mul(a[1], b[2]), c_mul(a[2], b[1]));
+    c[1] = c_sub(c_mul(a[2], b[0]), c_mul(a[0], b[2]));
+    c[2] = c_sub(c_mul(a[0], b[1]), c_mul(a[1], b[0]));
+}
+
+static cplx c_dot3(const cplx a[3], const cplx b[3])
+{
+    return c_add(c_add(c_mul(a[0], b[0]), c_mul(a[1], b[1])), c_mul(a[2], b[2]));
+}
+
+/*
+ * Right eigenvector v and the matching row vi of V^-1 (vi.v = 1) of the real
+ * 3x3 matrix f for its simple eigenvalue mu: v is the cross product of two
+ * rows of f - mu I, the left one of two columns (the largest of the three
+ * pairs each time, for rank 2 and for accuracy).
+ */
+static void eigvec3(const real f[9], cplx mu, cplx v[3], cplx vi[3])
+{
+    cplx rows[3][3], cols[3][3], cand[3];
+    real best;
+    int i, j, k;
+    for (i = 0; i < 3; i++) {
+        for (j = 0; j < 3; j++) {
+            cplx a = cx(f[3 * i + j], R(0.0));
+            if (i == j) {
+                a = c_sub(a, mu);
+            }
+            rows[i][j] = a;
+            cols[j][i] = a;
+        }
+    }
+    for (k = 0; k < 2; k++) {
+        cplx (*m)[3] = k == 0 ? rows : cols;
+        cplx *dst = k == 0 ? v : vi;
+        best = R(-1.0);
+        for (i = 0; i < 3; i++) {
+            real norm;
+            c_cross(m[i], m[(i + 1) % 3], cand);
+            norm = c_abs2(cand[0]) + c_abs2(cand[1]) + c_abs2(cand[2]);
+            if (norm > best) {
+                best = norm;
+                dst[0] = cand[0];
+                dst[1] = cand[1];
+                dst[2] = cand[2];
+            }
+        }
+    }
+    {
+        cplx s = c_dot3(vi, v);
+        for (i = 0; i < 3; i++) {
+            vi[i] = c_div(vi[i], s);
+        }
+    }
+}
+
+int ebike_observer_init(ebike_observer *obs, const ebike_config *cfg)
+{
+    real alpha, w, sigma, lb[6], f[9], gb[9];
+    cplx v[3], vi[3], a00, a01, a10, a11;
+    int rc, i, j;
+    real gap_us;
+    if (obs == NULL) {
+        return EBIKE_ERR_NULL;
+    }
+    rc = ebike_config_check(cfg);
+    if (rc != EBIKE_OK) {
+        return rc;
+    }
+    memset(obs, 0, sizeof *obs);
+    alpha = cfg->alpha_rad_s;
+    w = cfg->pole_radius_rad_s;
+    obs->ell = cfg->sensor_to_rear_axle_m;
+
+    /* L_a = sigma [[-1, 1], [-1, -1]], sigma = w / sqrt 2: eigenvalues -sigma +- j sigma. */
+    sigma = w / R_SQRT(R(2.0));
+    obs->la[0] = -sigma;
+    obs->la[1] = sigma;
+    obs->la[2] = -sigma;
+    obs->la[3] = -sigma;
+    /* L_b = [[0, -w^2], [w - alpha, -w^2], [0, -w]]: eig(N + L_b R) = Butterworth(3, w). */
+    lb[0] = R(0.0);
+    lb[1] = -w * w;
+    lb[2] = w - alpha;
+    lb[3] = -w * w;
+    lb[4] = R(0.0);
+    lb[5] = -w;
+    /* F = N + L_b R, N = [[0, 0, 0], [alpha, -alpha, 0], [1, 0, 0]], R = [[1, -1, 0], [0, 0, 1]] */
+    for (i = 0; i < 3; i++) {
+        f[3 * i + 0] = lb[2 * i];
+        f[3 * i + 1] = -lb[2 * i];
+        f[3 * i + 2] = lb[2 * i + 1];
+    }
+    f[3] += alpha;
+    f[4] -= alpha;
+    f[6] += R(1.0);
+    /* z' = F z + G_b [w2 m1 - w1 m2, m3, v] */
+    gb[0] = R(1.0);
+    gb[1] = -lb[0];
+    gb[2] = -lb[1];
+    gb[3] = R(0.0);
+    gb[4] = -alpha - lb[2];
+    gb[5] = -lb[3];
+    gb[6] = R(0.0);
+    gb[7] = R(-1.0) - lb[4];
+    gb[8] = -lb[5];
+
+    /* Eigenvalues by design: Butterworth radius w (F: order 3, L_a: order 2). */
+    obs->mu_r = -w;
+    obs->mu_c = cx(R(-0.5) * w, R(0.8660254037844386) * w);
+    obs->nu = cx(-sigma, sigma);
+
+    eigvec3(f, cx(obs->mu_r, R(0.0)), v, vi);
+    for (i = 0; i < 3; i++) {
+        obs->v_r[i] = v[i].re; /* real up to rounding: F and mu_r are real */
+        obs->vi_r[i] = vi[i].re;
+    }
+    /* Normalise the real mode (cross products of real rows are real; keep it tidy). */
+    eigvec3(f, obs->mu_c, obs->v_c, obs->vi_c);
+    for (j = 0; j < 3; j++) {
+        real sr = R(0.0);
+        cplx sc = cx(R(0.0), R(0.0));
+        for (i = 0; i < 3; i++) {
+            sr += obs->vi_r[i] * gb[3 * i + j];
+            sc = c_add(sc, c_scale(obs->vi_c[i], gb[3 * i + j]));
+        }
+        obs->br[j] = sr;
+        obs->bc[j] = sc;
+    }
+
+    /* L_a - nu I = [[a00, a01], [a10, a11]]: right vector (-a01, a00), left (-a10, a00). */
+    a00 = cx(obs->la[0] - obs->nu.re, -obs->nu.im);
+    a01 = cx(obs->la[1], R(0.0));
+    a10 = cx(obs->la[2], R(0.0));
+    a11 = cx(obs->la[3] - obs->nu.re, -obs->nu.im);
+    if (c_abs2(a00) + c_abs2(a01) >= c_abs2(a10) + c_abs2(a11)) {
+        obs->wc[0] = c_scale(a01, R(-1.0));
+        obs->wc[1] = a00;
+    } else {
+        obs->wc[0] = c_scale(a11, R(-1.0));
+        obs->wc[1] = a10;
+    }
+    if (c_abs2(a00) + c_abs2(a10) >= c_abs2(a01) + c_abs2(a11)) {
+        obs->wi[0] = c_scale(a10, R(-1.0));
+        obs->wi[1] = a00;
+    } else {
+        obs->wi[0] = c_scale(a11, R(-1.0));
+        obs->wi[1] = a01;
+    }
+    {
+        cplx s = c_add(c_mul(obs->wi[0], obs->wc[0]), c_mul(obs->wi[1], obs->wc[1]));
+        obs->wi[0] = c_div(obs->wi[0], s);
+        obs->wi[1] = c_div(obs->wi[1], s);
+    }
+
+    /* ebike_viz.observer restarts when a step is longer than max_gap_s: n us with
+     * n > floor(max_gap_s 1e6). Capped below 2^31 us so that time running backwards (a huge
+     * unsigned step) always restarts. In ebike_real: no double arithmetic in a float build. */
+    gap_us = R_FLOOR(cfg->max_gap_s * R(1e6));
+    obs->max_gap_us = gap_us >= R(2147483520.0) ? 2147483520u : (uint32_t)gap_us;
+
+    ebike_assist_init(&obs->assist, cfg);
+    ebike_step_coef_compute(obs, cfg->nominal_step_us, &obs->coef[0]);
+    obs->next_slot = 1;
+    obs->recomputes = 0;
+    obs->started = 0;
+    return EBIKE_OK;
+}
+
+void ebike_observer_reset(ebike_observer *obs)
+{
+    obs->started = 0;
+}
+
+/* -- exact discretisation (docs/observer.md section 5) --------------------------------------- */
+
+void ebike_step_coef_compute(const ebike_observer *obs, uint32_t step_us, ebike_step_coef *c)
+{
+    real h = (real)step_us * R(1e-6);
+    cplx mus[3], e_n;
+    cplx weights[3];
+    int j;
+    c->step_us = step_us;
+    c->e_r = R_EXP(obs->mu_r * h);
+    c->phi_r = R_EXPM1(obs->mu_r * h) / obs->mu_r;
+    c->e_c = c_exp(c_scale(obs->mu_c, h));
+    c->phi_c = c_phi(obs->mu_c, h);
+    e_n = c_exp(c_scale(obs->nu, h));
+    c->e_n = e_n;
+    c->phi_n = c_phi(obs->nu, h);
+    mus[0] = cx(obs->mu_r, R(0.0));
+    mus[1] = obs->mu_c;
+    mus[2] = c_conj(obs->mu_c);
+    weights[0] = cx(obs->v_r[1], R(0.0)); /* V[1, j]: the a_lpf row of F's eigenvectors */
+    weights[1] = obs->v_c[1];
+    weights[2] = c_conj(obs->v_c[1]);
+    for (j = 0; j < 3; j++) {
+        /* D1 = (e^{mu h} - e^{nu h}) / (mu - nu) = e^{nu h} phi(mu - nu, h): no cancellation. */
+        cplx d1 = c_mul(e_n, c_phi(c_sub(mus[j], obs->nu), h));
+        /* D2 = (D1 - phi(nu, h)) / mu: mu h is far from 0 at any step this code sees. */
+        cplx d2 = c_div(c_sub(d1, c->phi_n), mus[j]);
+        c->d1[j] = c_mul(weights[j], d1);
+        c->d2[j] = c_mul(weights[j], d2);
+    }
+}
+
+static const ebike_step_coef *coef_for(ebike_observer *obs, uint32_t step_us)
+{
+    int i;
+    ebike_step_coef *slot;
+    for (i = 0; i < EBIKE_STEP_SLOTS; i++) {
+        if (obs->coef[i].step_us == step_us) {
+            return &obs->coef[i];
+        }
+    }
+#if EBIKE_STEP_SLOTS > 1
+    slot = &obs->coef[obs->next_slot];
+    obs->next_slot = (uint8_t)(obs->next_slot + 1 < EBIKE_STEP_SLOTS ? obs->next_slot + 1 : 1);
+#else
+    slot = &obs->coef[0]; /* one slot: the nominal step is recomputed after any other */
+#endif
+    ebike_step_coef_compute(obs, step_us, slot);
+    obs->recomputes++;
+    return slot;
+}
+
+/* Modal coordinates from a state x = [g1, g2, g3, a_lpf, v]. */
+static void set_state(ebike_observer *obs, const real x[5])
+{
+    int i;
+    obs->q_r = R(0.0);
+    obs->q_c = cx(R(0.0), R(0.0));
+    for (i = 0; i < 3; i++) {
+        obs->q_r += obs->vi_r[i] * x[2 + i];
+        obs->q_c = c_add(obs->q_c, c_scale(obs->vi_c[i], x[2 + i]));
+    }
+    obs->p = c_add(c_scale(obs->wi[0], x[0]), c_scale(obs->wi[1], x[1]));
+}
+
+/* x from the modal coordinates: y = 2 Re(wc p), z = v_r q_r + 2 Re(v_c q_c). */
+static void physical(const ebike_observer *obs, real x[5])
+{
+    int i;
+    for (i = 0; i < 2; i++) {
+        x[i] = R(2.0) * (obs->wc[i].re * obs->p.re - obs->wc[i].im * obs->p.im);
+    }
+    for (i = 0; i < 3; i++) {
+        x[2 + i] = obs->v_r[i] * obs->q_r +
+                   R(2.0) * (obs->v_c[i].re * obs->q_c.re - obs->v_c[i].im * obs->q_c.im);
+    }
+}
+
+int ebike_observer_state(const ebike_observer *obs, ebike_real x[5])
+{
+    int i;
+    if (!obs->started) {
+        for (i = 0; i < 5; i++) {
+            x[i] = R(0.0);
+        }
+        return 0;
+    }
+    physical(obs, x);
+    return 1;
+}
+
+void ebike_observer_step(ebike_observer *obs, const ebike_sample *s, ebike_outputs *out)
+{
+    real x[5], as1, as2, as3, w1, w2, w3, v, cz, m1, m2, m3, r12sq, r12;
+    uint32_t step_us = s->t_us - obs->t_prev_us; /* unsigned: the clock's wrap is free */
+    int restart;
+
+    /* Paper frame from bike FLU: a_s = -S f, omega = S w, S = [[0,0,1],[0,-1,0],[1,0,0]]. */
+    as1 = -s->accel_mps2[2];
+    as2 = s->accel_mps2[1];
+    as3 = -s->accel_mps2[0];
+    w1 = s->gyro_radps[2];
+    w2 = -s->gyro_radps[1];
+    w3 = s->gyro_radps[0];
+    v = (s->flags & EBIKE_SAMPLE_SPEED_STALE) ? R(0.0) : s->speed_mps;
+    /* Centrifugal estimate a_c = (0, v w1, l w1^2), section IV-A; m = a_s - a_c. */
+#ifdef EBIKE_FAULT_FLIP_CENTRIPETAL
+    cz = -obs->ell * w1 * w1; /* deliberately wrong: the agreement test must catch this */
+#else
+    cz = obs->ell * w1 * w1;
+#endif
+    m1 = as1;
+    m2 = as2 - v * w1;
+    m3 = as3 - cz;
+
+    restart = !obs->started || (s->flags & EBIKE_SAMPLE_NEW_SEGMENT) || step_us > obs->max_gap_us;
+    obs->t_prev_us = s->t_us;
+    if (restart) {
+        /* Initialise from this sample: g = m, a_lpf = 0, v = wheel speed (section 6). */
+        x[0] = m1;
+        x[1] = m2;
+        x[2] = m3;
+        x[3] = R(0.0);
+        x[4] = v;
+        set_state(obs, x);
+        obs->started = 1;
+    } else {
+        if (step_us != 0) { /* a zero step changes nothing (e^0 = 1, phi = D1 = D2 = 0) */
+            const ebike_step_coef *k = coef_for(obs, step_us);
+            /* z block input w = [w2 m1 - w1 m2, m3, v]; modal drives beta = vi G_b w */
+            real w_rot = w2 * m1 - w1 * m2;
+            real beta_r = obs->br[0] * w_rot + obs->br[1] * m3 + obs->br[2] * v;
+            cplx beta_c = c_add(c_add(c_scale(obs->bc[0], w_rot), c_scale(obs->bc[1], m3)),
+                                c_scale(obs->bc[2], v));
+            /* y block: c = [w3 m2 - w2 m3, -w3 m1 + w1 m3] - L_a [m1, m2], b = [-w2, w1] */
+            real c1 = w3 * m2 - w2 * m3 - (obs->la[0] * m1 + obs->la[1] * m2);
+            real c2 = w1 * m3 - w3 * m1 - (obs->la[2] * m1 + obs->la[3] * m2);
+            cplx gamma = c_add(c_scale(obs->wi[0], c1), c_scale(obs->wi[1], c2));
+            cplx bb = c_sub(c_scale(obs->wi[1], w1), c_scale(obs->wi[0], w2));
+            /* int_0^h e^{nu(h-tau)} a_lpf(tau) dtau over the same interval, old q */
+            cplx a_int = c_add(
+                c_add(c_add(c_scale(k->d1[0], obs->q_r), c_scale(k->d2[0], beta_r)),
+                      c_add(c_mul(k->d1[1], obs->q_c), c_mul(k->d2[1], beta_c))),
+                c_add(c_mul(k->d1[2], c_conj(obs->q_c)), c_mul(k->d2[2], c_conj(beta_c))));
+            obs->q_r = k->e_r * obs->q_r + k->phi_r * beta_r;
+            obs->q_c = c_add(c_mul(k->e_c, obs->q_c), c_mul(k->phi_c, beta_c));
+            obs->p = c_add(c_add(c_mul(k->e_n, obs->p), c_mul(k->phi_n, gamma)),
+                           c_mul(bb, a_int));
+        }
+        physical(obs, x);
+    }
+
+    out->g_s[0] = x[0];
+    out->g_s[1] = x[1];
+    out->g_s[2] = x[2];
+    out->a_lpf = x[3];
+    out->v = x[4];
+    /* g_s = (-g c_theta c_psi, g s_theta c_psi, -g s_psi): theta = atan2(g2, -g1),
+     * psi = atan2(-g3, sqrt(g1^2 + g2^2)) (docs/observer.md, section 1). */
+    r12sq = x[0] * x[0] + x[1] * x[1];
+    r12 = R_SQRT(r12sq);
+    out->roll_rad = R_ATAN2(x[1], -x[0]);
+    out->pitch_rad = R_ATAN2(-x[2], r12);
+    /* Eq. (16) with c_theta = -g1/r12, s_theta = g2/r12, c_psi = r12/|g|: no sin or cos. */
+    if (r12sq > 0) {
+        out->yaw_rate_radps = -(w1 * x[0] + w2 * x[1]) * R_SQRT(r12sq + x[2] * x[2]) / r12sq;
+    } else {
+        out->yaw_rate_radps = R(0.0); /* g along Z_s (bike on its nose): undefined */
+    }
+    out->accel_mps2 = x[2] - as3 + cz; /* eq. (17) */
+    ebike_assist_command(&obs->assist, out->accel_mps2, x[2], v, out);
+    out->restart = (uint8_t)(restart ? 1 : 0);
+}
+
+size_t ebike_observer_run(ebike_observer *obs, size_t n, const ebike_sample *samples,
+                          ebike_outputs *outs)
+{
+    size_t i;
+    for (i = 0; i < n; i++) {
+        ebike_observer_step(obs, &samples[i], &outs[i]);
+    }
+    return n;
+}
