@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 FIRMWARE_DIR = Path(__file__).resolve().parent
-SOURCES = ("ebike_link.c", "ebike_estimator.c", "host/ebike_abi.c")
-HEADERS = ("ebike_real.h", "ebike_link.h", "ebike_estimator.h")
+SOURCES = ("ebike_link.c", "ebike_estimator.c", "ebike_wire.c", "host/ebike_abi.c")
+HEADERS = ("ebike_real.h", "ebike_link.h", "ebike_estimator.h", "ebike_wire.h")
 #: The flags the kit must compile cleanly with (issue 13), plus what a shared library needs.
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
 VARIANTS = {
@@ -147,6 +147,10 @@ class CEstimate(ctypes.Structure):
     ]
 
 
+class CMount(ctypes.Structure):
+    _fields_ = [("axis", ctypes.c_uint8 * 3), ("sign", ctypes.c_int8 * 3)]
+
+
 _FRAME_MAX = 259
 _SIZE_T = ctypes.c_size_t
 _U8P = ctypes.POINTER(ctypes.c_uint8)
@@ -157,8 +161,9 @@ class Layout:
     real: type  # np.float32 or np.float64
     sample: np.dtype
     outputs: np.dtype
-    observer_size: int
+    observer_size: int  # sizeof(ebike_observer): the RAM of one observer
     coef_offset: int  # bytes of ebike_observer before its step-coefficient slots
+    coef_size: int  # sizeof(ebike_step_coef), one slot
 
 
 class CKit:
@@ -175,12 +180,12 @@ class CKit:
         if real is None:
             raise CKitError(f"sizeof(ebike_real) = {real_size}")
         self.layout = Layout(real, sample_dtype(real), outputs_dtype(real), lib.ebike_abi_size(4),
-                             lib.ebike_abi_size(9))
+                             lib.ebike_abi_size(9), lib.ebike_abi_size(11))
         self.Config = _config_struct(real)
         expected = {1: ctypes.sizeof(self.Config), 2: self.layout.sample.itemsize,
                     3: self.layout.outputs.itemsize, 5: ctypes.sizeof(CLink),
                     6: ctypes.sizeof(CHello), 7: ctypes.sizeof(CSensor),
-                    8: ctypes.sizeof(CEstimate)}
+                    8: ctypes.sizeof(CEstimate), 10: ctypes.sizeof(CMount)}
         for what, size in expected.items():
             if lib.ebike_abi_size(what) != size:
                 raise CKitError(f"struct {what}: C has {lib.ebike_abi_size(what)} bytes, "
@@ -210,6 +215,19 @@ class CKit:
             fn = getattr(lib, f"ebike_link_{name}")
             fn.restype = _SIZE_T
             fn.argtypes = [link, ctypes.c_uint32, ctypes.POINTER(msg), _U8P, _SIZE_T]
+        lib.ebike_wire_sample.restype = ctypes.c_int
+        lib.ebike_wire_sample.argtypes = [ctypes.POINTER(CSensor), ctypes.c_uint32,
+                                          ctypes.POINTER(CMount), vp]
+        lib.ebike_wire_force_dN.restype = ctypes.c_int16
+        lib.ebike_wire_force_dN.argtypes = [ctypes.c_float if real is np.float32
+                                            else ctypes.c_double]
+        lib.ebike_wire_estimate.restype = None
+        lib.ebike_wire_estimate.argtypes = [vp, ctypes.POINTER(CEstimate)]
+        lib.ebike_assist_init.restype = None
+        lib.ebike_assist_init.argtypes = [vp, ctypes.POINTER(self.Config)]
+        lib.ebike_assist_command.restype = None
+        r = ctypes.c_float if real is np.float32 else ctypes.c_double
+        lib.ebike_assist_command.argtypes = [vp, r, r, r, vp]
         lib.ebike_link_log.restype = _SIZE_T
         lib.ebike_link_log.argtypes = [link, ctypes.c_uint32, ctypes.c_uint8, ctypes.c_char_p,
                                        _SIZE_T, _U8P, _SIZE_T]
@@ -258,6 +276,25 @@ class CKit:
             n = fn(ctypes.byref(link), t_us, ctypes.byref(msg), out, cap)
         return bytes(out[:n])
 
+    # -- wire units -----------------------------------------------------------------------------
+
+    def wire_sample(self, msg: CSensor, t_us: int, mount: CMount | None = None
+                    ) -> np.ndarray | None:
+        """``ebike_wire_sample``: one ``sample_dtype`` row, or None for the reserved gyro code."""
+        if mount is None:
+            mount = CMount((0, 1, 2), (1, 1, 1))
+        row = np.zeros(1, self.layout.sample)
+        rc = self.lib.ebike_wire_sample(ctypes.byref(msg), t_us, ctypes.byref(mount),
+                                        row.ctypes.data)
+        return None if rc != 0 else row[0]
+
+    def wire_estimate(self, outputs: np.ndarray) -> CEstimate:
+        """``ebike_wire_estimate`` of one ``outputs_dtype`` row."""
+        row = np.ascontiguousarray(np.reshape(outputs, 1))
+        msg = CEstimate()
+        self.lib.ebike_wire_estimate(row.ctypes.data, ctypes.byref(msg))
+        return msg
+
     # -- observer -----------------------------------------------------------------------------
 
     def config(self, config: object | None = None, *, nominal_step_us: int = 10_000) -> object:
@@ -272,6 +309,16 @@ class CKit:
             a.rolling_coeff, a.compensation_mass_fraction, a.max_force_N, a.min_speed_mps,
             o.alpha_rad_s, o.pole_radius_rad_s, o.max_gap_s, nominal_step_us, int(a.allow_regen),
         )
+
+    def assist(self, accel_mps2: float, g_s3_mps2: float, wheel_speed_mps: float,
+               config: object | None = None) -> np.ndarray:
+        """``ebike_assist_command`` alone: one ``outputs_dtype`` row (the force fields set)."""
+        params = np.zeros(8, np.float64)  # ebike_assist: 6 reals, 8-byte aligned
+        self.lib.ebike_assist_init(params.ctypes.data, ctypes.byref(self.config(config)))
+        out = np.zeros(1, self.layout.outputs)
+        self.lib.ebike_assist_command(params.ctypes.data, accel_mps2, g_s3_mps2,
+                                      wheel_speed_mps, out.ctypes.data)
+        return out[0]
 
     def observer(self, config: object | None = None, *, nominal_step_us: int = 10_000
                  ) -> CObserver:

@@ -7,6 +7,7 @@
 
 #include "../ebike_estimator.h"
 #include "../ebike_link.h"
+#include "../ebike_wire.h"
 
 size_t ebike_abi_size(int what);
 
@@ -23,6 +24,8 @@ size_t ebike_abi_size(int what)
     case 7: return sizeof(ebike_sensor_msg);
     case 8: return sizeof(ebike_estimate_msg);
     case 9: return offsetof(ebike_observer, coef);
+    case 10: return sizeof(ebike_mount);
+    case 11: return sizeof(ebike_step_coef);
     default: return 0;
     }
 }

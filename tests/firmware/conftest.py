@@ -1,0 +1,80 @@
+"""Fixtures for the C firmware kit: host builds (skipped without a compiler) and the rides.
+
+Each build variant is compiled once per session with the kit's strict flags
+(``cc -std=c99 -Wall -Wextra -Werror -pedantic -O2``) into a shared library
+loaded with ctypes (``firmware/ckit.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ebike_viz.observer import Estimates, ShadowObserver
+from firmware.ckit import CKit, find_compiler
+from firmware_bridge.framing import FrameDecoder
+from firmware_bridge.recording import open_source
+from firmware_bridge.samples import SensorSamples
+from firmware_bridge.stream import TelemetryStream
+
+ROOT = Path(__file__).resolve().parents[2]
+RECORDINGS = ("paper.mcap", "paper-noassist.mcap", "commute-faults.bin")
+
+NO_COMPILER = "no C compiler (cc, gcc or clang; or $CC) on this machine: the C firmware kit " \
+    "cannot be built here (CI has one)"
+
+
+@pytest.fixture(scope="session")
+def build_kit(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], CKit]:
+    """``build_kit("float")`` → the loaded build of that variant (compiled once)."""
+    if find_compiler() is None:
+        pytest.skip(NO_COMPILER)
+    out = tmp_path_factory.mktemp("ckit")
+    cache: dict[str, CKit] = {}
+
+    def build(variant: str) -> CKit:
+        if variant not in cache:
+            cache[variant] = CKit.build(variant, out)
+        return cache[variant]
+
+    return build
+
+
+@pytest.fixture(scope="session")
+def kit(build_kit: Callable[[str], CKit]) -> CKit:
+    """The double build: exact comparisons with the Python side."""
+    return build_kit("double")
+
+
+@dataclass(frozen=True)
+class Ride:
+    name: str
+    samples: SensorSamples
+    reference: Estimates  # ebike_viz.observer.ShadowObserver on the same samples
+
+
+_RIDES: dict[str, Ride] = {}
+
+
+def load_ride(name: str) -> Ride:
+    """A shipped recording decoded by the bridge, with the Python observer's estimates."""
+    if name not in _RIDES:
+        stream = TelemetryStream()
+        parts = [stream.feed(c.data, c.host_mono_ns).samples
+                 for c in open_source(ROOT / "recordings" / name).chunks()]
+        stream.flush()
+        samples = SensorSamples.concat(parts)
+        _RIDES[name] = Ride(name, samples, ShadowObserver().process(samples))
+    return _RIDES[name]
+
+
+def sensor_records(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The SENSOR records of a recording as sent (counts) and their unwrapped times (µs)."""
+    decoder = FrameDecoder()
+    batches = [decoder.feed(c.data) for c in open_source(ROOT / "recordings" / name).chunks()]
+    return (np.concatenate([b.sensor for b in batches]),
+            np.concatenate([b.sensor_time_us for b in batches]))

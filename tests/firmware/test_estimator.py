@@ -1,0 +1,249 @@
+"""firmware/ebike_estimator.c against ebike_viz.observer and ebike_viz.assist.
+
+The bounds of issue 13: on every shipped recording the C observer agrees with
+the Python one to 0.01° RMS in roll and pitch and 0.05 N RMS in the assist
+force, in the float32 build and the double build (double: to ~1e-9).  A build
+with one sign flipped on purpose must fail those bounds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, seed, settings
+from hypothesis import strategies as st
+
+from ebike_viz.assist import assist_command
+from ebike_viz.config import Config
+from ebike_viz.observer import ShadowObserver
+from firmware.ckit import (
+    SAMPLE_NEW_SEGMENT,
+    SAMPLE_SPEED_STALE,
+    CKit,
+    CMount,
+    CSensor,
+    c_samples,
+)
+from firmware_bridge.framing import FrameDecoder
+from firmware_bridge.recording import open_source
+from firmware_bridge.samples import Mount, sensor_to_si
+from tests.firmware.conftest import RECORDINGS, ROOT, load_ride, sensor_records
+
+ANGLE_BOUND_DEG = 0.01
+FORCE_BOUND_N = 0.05
+DOUBLE_BOUND = 1e-9
+
+
+def rms(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((np.asarray(a, float) - np.asarray(b, float)) ** 2)))
+
+
+def agreement(out: np.ndarray, ref) -> dict[str, float]:
+    """RMS differences C − Python: roll and pitch in degrees, the assist force in N."""
+    return {
+        "roll_deg": np.degrees(rms(out["roll_rad"], ref.roll_rad)),
+        "pitch_deg": np.degrees(rms(out["pitch_rad"], ref.pitch_rad)),
+        "force_N": rms(out["motor_force_N"], ref.motor_force_N),
+    }
+
+
+def within_bounds(a: dict[str, float]) -> bool:
+    return (a["roll_deg"] <= ANGLE_BOUND_DEG and a["pitch_deg"] <= ANGLE_BOUND_DEG
+            and a["force_N"] <= FORCE_BOUND_N)
+
+
+def run_c(kit: CKit, samples, config: Config | None = None, **kw) -> np.ndarray:
+    return kit.observer(config, **kw).run(c_samples(samples, kit.layout.real))
+
+
+def columns(out: np.ndarray) -> dict[str, np.ndarray]:
+    """The C outputs under the names of ebike_viz.observer.Estimates."""
+    return {
+        "state": np.column_stack([out["g_s"], out["a_lpf"], out["v"]]),
+        "roll_rad": out["roll_rad"], "pitch_rad": out["pitch_rad"],
+        "yaw_rate_radps": out["yaw_rate_radps"], "accel_mps2": out["accel_mps2"],
+        "mass_N": out["mass_N"], "gravity_N": out["gravity_N"],
+        "friction_N": out["friction_N"], "demand_N": out["demand_N"],
+        "motor_force_N": out["motor_force_N"],
+    }
+
+
+def assert_same_as_python(out: np.ndarray, ref, tol: float = DOUBLE_BOUND) -> None:
+    np.testing.assert_array_equal(out["restart"].astype(bool), ref.restart)
+    for name, value in columns(out).items():
+        np.testing.assert_allclose(value, getattr(ref, name), rtol=0, atol=tol, err_msg=name)
+
+
+@pytest.mark.parametrize("variant", ["float", "double"])
+@pytest.mark.parametrize("recording", RECORDINGS)
+def test_c_observer_agrees_with_python_on_the_shipped_rides(build_kit, recording, variant):
+    ride = load_ride(recording)
+    out = run_c(build_kit(variant), ride.samples)
+    np.testing.assert_array_equal(out["restart"].astype(bool), ride.reference.restart)
+    a = agreement(out, ride.reference)
+    assert within_bounds(a), a
+    if variant == "double":
+        assert_same_as_python(out, ride.reference)
+
+
+@pytest.mark.parametrize("variant", ["float-fault", "double-fault"])
+@pytest.mark.parametrize("recording", RECORDINGS)
+def test_a_flipped_centripetal_term_fails_the_agreement_bounds(build_kit, recording, variant):
+    ride = load_ride(recording)
+    a = agreement(run_c(build_kit(variant), ride.samples), ride.reference)
+    assert not within_bounds(a), a
+
+
+def test_one_step_at_a_time_equals_one_batch(build_kit):
+    kit = build_kit("float")
+    rows = c_samples(load_ride("commute-faults.bin").samples.select(slice(6000, 9000)),
+                     kit.layout.real)
+    batch = kit.observer().run(rows)
+    obs = kit.observer()
+    single = np.concatenate([np.reshape(obs.step(r), 1) for r in rows])
+    for name in kit.layout.outputs.names:
+        assert batch[name].tobytes() == single[name].tobytes(), name  # bit for bit
+
+
+def jittered(samples, rng: np.random.Generator, jitter_us: int):
+    t = samples.time_ns + rng.integers(-jitter_us, jitter_us + 1, len(samples)) * 1000
+    return dataclasses.replace(samples, time_ns=np.sort(t))
+
+
+def test_varying_steps_recompute_and_agree(kit):
+    ride = load_ride("paper.mcap")
+    samples = jittered(ride.samples.select(slice(0, 4000)), np.random.default_rng(13), 300)
+    ref = ShadowObserver().process(samples)
+    obs = kit.observer()
+    out = obs.run(c_samples(samples, kit.layout.real))
+    assert_same_as_python(out, ref)
+
+
+def test_other_nominal_rates_and_gains_agree(kit):
+    ride = load_ride("paper.mcap")
+    # resample the 100 Hz ride onto a 1 kHz and a 200 Hz clock (the C precomputes those steps)
+    for step_us in (1000, 5000):
+        samples = ride.samples.select(slice(2000, 5000))
+        samples = dataclasses.replace(
+            samples, time_ns=samples.time_ns[0] + np.arange(len(samples)) * step_us * 1000)
+        config = Config(observer=dataclasses.replace(Config().observer, alpha_rad_s=2.5,
+                                                     pole_radius_rad_s=1.7))
+        out = run_c(kit, samples, config, nominal_step_us=step_us)
+        assert_same_as_python(out, ShadowObserver(config).process(samples))
+
+
+def test_gaps_backwards_time_reboots_and_the_clock_wrap(kit):
+    ride = load_ride("paper.mcap")
+    s = ride.samples.select(slice(3000, 6000))
+    t = s.time_ns.copy()
+    t[1000:] += 400_000_000  # a gap of 0.41 s: bridged
+    t[1500:] += 600_000_000  # 0.61 s: restart
+    t[2000:] -= 2_000_000_000  # time runs backwards: restart
+    segment = np.zeros(len(s), np.int32)
+    segment[2500:] = 1  # a reboot
+    # start 20 s before the u32 microsecond clock wraps: the C sees t_us mod 2^32 only
+    t += ((1 << 32) - 20_000_000) * 1000 - t[0]
+    s = dataclasses.replace(s, time_ns=t, segment=segment)
+    ref = ShadowObserver().process(s)
+    assert np.flatnonzero(ref.restart).tolist() == [0, 1500, 2000, 2500]
+    rows = c_samples(s, kit.layout.real)
+    assert rows["t_us"][0] > rows["t_us"][-1]  # wrapped
+    assert_same_as_python(kit.observer().run(rows), ref)
+
+
+def test_stale_speed_counts_as_zero_and_reset_restarts(kit):
+    rows = c_samples(load_ride("paper.mcap").samples.select(slice(2000, 2600)), kit.layout.real)
+    zero = rows.copy()
+    zero["speed_mps"][300:] = 0.0
+    stale = rows.copy()
+    stale["flags"][300:] |= SAMPLE_SPEED_STALE
+    assert kit.observer().run(stale).tobytes() == kit.observer().run(zero).tobytes()
+    obs = kit.observer()
+    first = obs.run(rows[:100])
+    obs.reset()
+    again = obs.run(rows[:100])
+    assert first.tobytes() == again.tobytes()
+    flagged = rows.copy()
+    flagged["flags"][50] |= SAMPLE_NEW_SEGMENT
+    assert np.flatnonzero(kit.observer().run(flagged)["restart"]).tolist() == [0, 50]
+
+
+INVALID = [
+    ("bike", "total_mass_kg", 0.0), ("bike", "bike_mass_kg", -1.0), ("bike", "bike_mass_kg", 96.0),
+    ("bike", "sensor_to_rear_axle_m", 3.5), ("assist", "assist_ratio", 0.28),
+    ("assist", "rolling_coeff", 1.0), ("assist", "compensation_mass_fraction", 1.1),
+    ("assist", "max_force_N", 0.0), ("assist", "min_speed_mps", -0.1),
+    ("observer", "alpha_rad_s", 0.0), ("observer", "pole_radius_rad_s", 101.0),
+    ("observer", "max_gap_s", 0.0), ("observer", "alpha_rad_s", float("nan")),
+]
+
+
+@pytest.mark.parametrize(("section", "key", "value"), INVALID)
+def test_impossible_configurations_are_refused(kit, section, key, value):
+    config = Config()
+    config = dataclasses.replace(
+        config, **{section: dataclasses.replace(getattr(config, section), **{key: value})})
+    with pytest.raises(RuntimeError, match="ebike_observer_init returned -"):
+        kit.observer(config)
+    with pytest.raises(RuntimeError, match="returned -7"):
+        kit.observer(nominal_step_us=0)
+
+
+@settings(derandomize=True, deadline=None, max_examples=300,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@seed(2)
+@given(accel=st.floats(-30, 30), x3=st.floats(-12, 12), speed=st.floats(0, 20),
+       regen=st.booleans(), max_force=st.floats(1, 500), min_speed=st.floats(0, 3))
+def test_assist_command_and_its_limits_as_python(kit, accel, x3, speed, regen, max_force,
+                                                 min_speed):
+    config = Config(assist=dataclasses.replace(Config().assist, allow_regen=regen,
+                                               max_force_N=max_force, min_speed_mps=min_speed))
+    ref = assist_command(np.array([accel]), np.array([x3]), np.array([speed]),
+                         assist=config.assist, bike=config.bike)
+    out = kit.assist(accel, x3, speed, config)
+    for name in ("mass_N", "gravity_N", "friction_N", "demand_N", "motor_force_N"):
+        assert out[name] == pytest.approx(float(getattr(ref, name)[0]), rel=1e-12, abs=1e-12)
+
+
+def test_float_observer_fits_in_512_bytes(build_kit):
+    assert build_kit("float").layout.observer_size <= 512
+
+
+@pytest.mark.parametrize("mount", ["+x,+y,+z", "+y,-x,+z", "-z,+y,+x"])
+def test_counts_to_si_as_the_bridge(kit, mount):
+    records, time_us = sensor_records("commute-faults.bin")
+    records = records[:3000]
+    m = Mount.parse(mount)
+    axis = np.argmax(np.abs(m.bike_from_chip), axis=1)
+    sign = m.bike_from_chip[np.arange(3), axis]
+    ref = sensor_to_si(records, time_us[:3000], np.zeros(3000), mount=m)
+    c_mount = CMount(tuple(int(a) for a in axis), tuple(int(s) for s in sign))
+    for k, r in enumerate(records):
+        msg = CSensor(tuple(r["acc"]), tuple(r["gyr"]), r["wheel_speed"], r["wheel_ticks"],
+                      r["motor_force"], r["ranges"], r["status"])
+        row = kit.wire_sample(msg, int(r["t_us"]), c_mount)
+        assert row["t_us"] == r["t_us"]
+        assert row["accel_mps2"].tolist() == ref.accel_mps2[k].tolist()
+        assert row["gyro_radps"].tolist() == ref.gyro_radps[k].tolist()
+        assert row["speed_mps"] == ref.speed_mps[k]
+        assert bool(row["flags"] & SAMPLE_SPEED_STALE) == bool(r["status"] & 0x04)
+    reserved = CSensor((0, 0, 0), (0, 0, 0), 0, 0, 0, 3 << 2, 0)
+    assert kit.wire_sample(reserved, 0) is None
+
+
+def test_estimate_frames_match_the_simulated_firmwares(kit):
+    """paper.mcap's firmware ran the Python observer and sent ESTIMATE frames: C's are the same."""
+    ride = load_ride("paper.mcap")
+    out = run_c(kit, ride.samples)
+    mine = np.array([[*e.g_s_mm_s2, e.a_lpf_mm_s2, e.v_mm_s, e.accel_mm_s2, e.roll_cdeg,
+                      e.pitch_cdeg] for e in map(kit.wire_estimate, out)])
+    decoder = FrameDecoder()
+    sent = np.concatenate([decoder.feed(c.data).estimate
+                           for c in open_source(ROOT / "recordings" / "paper.mcap").chunks()])
+    theirs = np.column_stack([sent["g_s"], sent["a_lpf"], sent["v"], sent["accel"],
+                              sent["roll"], sent["pitch"]])
+    assert theirs.shape == mine.shape
+    assert np.abs(mine - theirs).max() <= 1  # the same estimates, but for a count at a rounding edge
+    assert np.mean(mine == theirs) > 0.999
