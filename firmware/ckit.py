@@ -83,7 +83,8 @@ def compile_program(sources: list[Path], out: Path, *, defines: tuple[str, ...] 
     if cc is None:
         raise CKitError("no C compiler found (set CC, or install cc/gcc/clang)")
     cmd = [cc, *STRICT_FLAGS, *defines, f"-I{FIRMWARE_DIR}", *map(str, sources),
-           str(FIRMWARE_DIR / "ebike_estimator.c"), "-o", str(out), "-lm"]
+           str(FIRMWARE_DIR / "ebike_estimator.c"), str(FIRMWARE_DIR / "ebike_wire.c"),
+           "-o", str(out), "-lm"]
     run = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if run.returncode != 0:
         raise CKitError(f"{' '.join(cmd)} failed:\n{run.stdout}{run.stderr}")
