@@ -198,6 +198,8 @@ class CKit:
         lib.ebike_observer_step.argtypes = [vp, vp, vp]
         lib.ebike_observer_run.restype = _SIZE_T
         lib.ebike_observer_run.argtypes = [vp, _SIZE_T, vp, vp]
+        lib.ebike_step_coef_compute.restype = None
+        lib.ebike_step_coef_compute.argtypes = [vp, ctypes.c_uint32, vp]
         lib.ebike_observer_reset.restype = None
         lib.ebike_observer_reset.argtypes = [vp]
         lib.ebike_crc16.restype = ctypes.c_uint16
@@ -340,6 +342,14 @@ class CObserver:
 
     def reset(self) -> None:
         self.kit.lib.ebike_observer_reset(self._mem)
+
+    def step_coefficients(self, step_us: int) -> np.ndarray:
+        """``ebike_step_coef_compute`` for ``step_us``: the 22 reals after the step field."""
+        real = self.kit.layout.real
+        buf = np.zeros(-(-self.kit.layout.coef_size // 8), np.float64)
+        self.kit.lib.ebike_step_coef_compute(self._mem, step_us, buf.ctypes.data)
+        return np.frombuffer(buf.tobytes(), real, 22, offset=np.dtype(real).itemsize
+                             if real is np.float64 else 4).astype(float)
 
     def run(self, samples: np.ndarray) -> np.ndarray:
         """Step through ``samples`` (a ``sample_dtype`` array); one outputs row per sample."""

@@ -38,18 +38,70 @@ static cplx c_div(cplx a, cplx b)
 }
 static real c_abs2(cplx a) { return a.re * a.re + a.im * a.im; }
 
+/*
+ * sin and cos, and e^x - 1, for the step coefficients. The double build uses libm.
+ * The float build has its own: on a Cortex-M newlib's sinf/cosf bring a 2.6 KB
+ * argument reduction for |x| up to 1e38 and expm1f 0.6 KB, while the arguments here
+ * are Im(mu) h and mu h, a few radians at most for any step that is not a restart
+ * (for larger ones the coefficients they rotate have decayed to 0 in float anyway).
+ */
+#ifdef EBIKE_USE_DOUBLE
+static void r_sincos(real x, real *s, real *c)
+{
+    *s = sin(x);
+    *c = cos(x);
+}
+
+static real r_expm1(real x) { return expm1(x); }
+#else
+static void r_sincos(real x, real *s, real *c)
+{
+    /* x = k pi/2 + r, |r| <= pi/4, pi/2 in three parts (Cody-Waite; k exact up to 2^16) */
+    real fk = x * R(0.636619772367581343) + (x >= 0 ? R(0.5) : R(-0.5));
+    long k = (long)fk;
+    real r = (((x - (real)k * R(1.5703125)) - (real)k * R(4.837512969970703125e-4)) -
+              (real)k * R(7.54978995489188216e-8));
+    real r2 = r * r;
+    /* Taylor to r^9 and r^10: truncation below 2e-9 on |r| <= pi/4 */
+    real sr = r * (R(1.0) + r2 * (R(-1.0) / R(6.0) + r2 * (R(1.0) / R(120.0) +
+              r2 * (R(-1.0) / R(5040.0) + r2 * (R(1.0) / R(362880.0))))));
+    real cr = R(1.0) + r2 * (R(-0.5) + r2 * (R(1.0) / R(24.0) + r2 * (R(-1.0) / R(720.0) +
+              r2 * (R(1.0) / R(40320.0) + r2 * (R(-1.0) / R(3628800.0))))));
+    switch (k & 3) {
+    case 0: *s = sr; *c = cr; break;
+    case 1: *s = cr; *c = -sr; break;
+    case 2: *s = -sr; *c = -cr; break;
+    default: *s = -cr; *c = sr; break;
+    }
+}
+
+static real r_expm1(real x)
+{
+    if (R_FABS(x) < R(0.5)) { /* Taylor to x^8: truncation below 2e-8 relative */
+        return x * (R(1.0) + x * (R(0.5) + x * (R(1.0) / R(6.0) + x * (R(1.0) / R(24.0) +
+               x * (R(1.0) / R(120.0) + x * (R(1.0) / R(720.0) + x * (R(1.0) / R(5040.0) +
+               x * (R(1.0) / R(40320.0)))))))));
+    }
+    return R_EXP(x) - R(1.0); /* |e^x - 1| > 0.39: no cancellation */
+}
+#endif
+
 /* e^z */
 static cplx c_exp(cplx z)
 {
-    real m = R_EXP(z.re);
-    return cx(m * R_COS(z.im), m * R_SIN(z.im));
+    real m = R_EXP(z.re), s, c;
+    r_sincos(z.im, &s, &c);
+    return cx(m * c, m * s);
 }
 
-/* e^z - 1 without cancellation for small |z|: expm1(x) cos y - 2 sin^2(y/2) + i e^x sin y. */
+/* e^z - 1 without cancellation for small |z|: with s, c = sin, cos(y/2),
+ * e^z - 1 = expm1(x) cos y + (cos y - 1) + i e^x sin y, cos y - 1 = -2 s^2, sin y = 2 s c. */
 static cplx c_expm1(cplx z)
 {
-    real s = R_SIN(R(0.5) * z.im);
-    return cx(R_EXPM1(z.re) * R_COS(z.im) - R(2.0) * s * s, R_EXP(z.re) * R_SIN(z.im));
+    real s, c, cos_y;
+    r_sincos(R(0.5) * z.im, &s, &c);
+    cos_y = R(1.0) - R(2.0) * s * s;
+    return cx(r_expm1(z.re) * cos_y - R(2.0) * s * s, R_EXP(z.re) * R(2.0) * s * c);
 }
 
 /* phi(lambda, h) = (e^{lambda h} - 1) / lambda */
@@ -303,8 +355,8 @@ int ebike_observer_init(ebike_observer *obs, const ebike_config *cfg)
     /* ebike_viz.observer restarts when a step is longer than max_gap_s: n us with
      * n > floor(max_gap_s 1e6). Capped below 2^31 us so that time running backwards (a huge
      * unsigned step) always restarts. In ebike_real: no double arithmetic in a float build. */
-    gap_us = R_FLOOR(cfg->max_gap_s * R(1e6));
-    obs->max_gap_us = gap_us >= R(2147483520.0) ? 2147483520u : (uint32_t)gap_us;
+    gap_us = cfg->max_gap_s * R(1e6);
+    obs->max_gap_us = gap_us >= R(2147483520.0) ? 2147483520u : (uint32_t)gap_us; /* floor */
 
     ebike_assist_init(&obs->assist, cfg);
     ebike_step_coef_compute(obs, cfg->nominal_step_us, &obs->coef[0]);
@@ -321,6 +373,37 @@ void ebike_observer_reset(ebike_observer *obs)
 
 /* -- exact discretisation (docs/observer.md section 5) --------------------------------------- */
 
+/* Terms of the series below: truncation under 2e-8 (float) or 1e-19 (double) relative. */
+#ifdef EBIKE_USE_DOUBLE
+#define D2_TERMS 17
+#else
+#define D2_TERMS 9
+#endif
+
+/*
+ * D2 = int_0^h e^{nu(h-tau)} phi(mu, tau) dtau = (D1 - phi(nu, h)) / mu. That difference
+ * cancels when |mu h| is small (relative error eps / |mu h|: 1e-4 in float at 1 kHz), so
+ * there D2 = h^2 e[0, nu h, mu h], the second divided difference of exp, summed as
+ * sum_k h_k(a, b) / (k + 2)! with h_k = sum_{i+j=k} a^i b^j (h_k = b^k + a h_{k-1}).
+ */
+static cplx d2_coef(cplx nu, cplx mu, real h, cplx d1, cplx phi_n)
+{
+    cplx a = c_scale(nu, h), b = c_scale(mu, h);
+    if (c_abs2(a) <= R(0.25) && c_abs2(b) <= R(0.25)) {
+        cplx hk = cx(R(1.0), R(0.0)), bk = hk, sum = cx(R(0.5), R(0.0));
+        real inv_fact = R(0.5); /* 1 / (k + 2)! */
+        int k;
+        for (k = 1; k < D2_TERMS; k++) {
+            bk = c_mul(bk, b);
+            hk = c_add(bk, c_mul(a, hk));
+            inv_fact /= (real)(k + 2);
+            sum = c_add(sum, c_scale(hk, inv_fact));
+        }
+        return c_scale(sum, h * h);
+    }
+    return c_div(c_sub(d1, phi_n), mu);
+}
+
 void ebike_step_coef_compute(const ebike_observer *obs, uint32_t step_us, ebike_step_coef *c)
 {
     real h = (real)step_us * R(1e-6);
@@ -329,7 +412,7 @@ void ebike_step_coef_compute(const ebike_observer *obs, uint32_t step_us, ebike_
     int j;
     c->step_us = step_us;
     c->e_r = R_EXP(obs->mu_r * h);
-    c->phi_r = R_EXPM1(obs->mu_r * h) / obs->mu_r;
+    c->phi_r = r_expm1(obs->mu_r * h) / obs->mu_r;
     c->e_c = c_exp(c_scale(obs->mu_c, h));
     c->phi_c = c_phi(obs->mu_c, h);
     e_n = c_exp(c_scale(obs->nu, h));
@@ -344,8 +427,7 @@ void ebike_step_coef_compute(const ebike_observer *obs, uint32_t step_us, ebike_
     for (j = 0; j < 3; j++) {
         /* D1 = (e^{mu h} - e^{nu h}) / (mu - nu) = e^{nu h} phi(mu - nu, h): no cancellation. */
         cplx d1 = c_mul(e_n, c_phi(c_sub(mus[j], obs->nu), h));
-        /* D2 = (D1 - phi(nu, h)) / mu: mu h is far from 0 at any step this code sees. */
-        cplx d2 = c_div(c_sub(d1, c->phi_n), mus[j]);
+        cplx d2 = d2_coef(obs->nu, mus[j], h, d1, c->phi_n);
         c->d1[j] = c_mul(weights[j], d1);
         c->d2[j] = c_mul(weights[j], d2);
     }

@@ -247,3 +247,25 @@ def test_estimate_frames_match_the_simulated_firmwares(kit):
     assert theirs.shape == mine.shape
     assert np.abs(mine - theirs).max() <= 1  # the same estimates, but for a count at a rounding edge
     assert np.mean(mine == theirs) > 0.999
+
+
+def complex_coefficients(v: np.ndarray) -> np.ndarray:
+    """e_r, phi_r, then e_c, phi_c, e_n, phi_n, d1[3], d2[3] as complex numbers."""
+    return np.array([v[0], v[1], *(complex(v[i], v[i + 1]) for i in range(2, 22, 2))])
+
+
+@pytest.mark.parametrize("pole_radius", [1.0, 30.0, 100.0])
+def test_float_step_coefficients_are_the_double_ones_to_float_precision(build_kit, pole_radius):
+    """The float build's own sin/cos, expm1 and D2 series hold from 1 µs to max_gap_s."""
+    config = Config(observer=dataclasses.replace(Config().observer,
+                                                 pole_radius_rad_s=pole_radius))
+    f32 = build_kit("float").observer(config)
+    f64 = build_kit("double").observer(config)
+    steps = np.unique(np.geomspace(1, 500_000, 60).astype(int))
+    for step_us in steps.tolist():
+        a = complex_coefficients(f32.step_coefficients(step_us))
+        b = complex_coefficients(f64.step_coefficients(step_us))
+        scale = np.maximum(np.abs(b), 1e-30)
+        # a coefficient that has decayed to nothing (e^{-50}) only needs to be nothing in float
+        err = np.where(np.abs(b) < 1e-30, np.abs(a), np.abs(a - b) / scale)
+        assert err.max() < 3e-6, (step_us, err)

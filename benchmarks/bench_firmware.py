@@ -1,0 +1,158 @@
+"""The C firmware kit: host time per sample, and flash/RAM on a Cortex-M4F.
+
+    .venv/bin/python benchmarks/bench_firmware.py
+
+1. Host: compiles ``firmware/tools/bench.c`` with the kit (``cc -O2``, float and
+   double builds) and prints ns per observer step (fixed step; every step
+   different, so each recomputes its coefficients), per coefficient
+   recomputation and per SENSOR/ESTIMATE frame.  Host ns are a proxy only.
+2. Cortex-M4F (when ``arm-none-eabi-gcc`` is on the PATH): compiles each part
+   with ``-mcpu=cortex-m4 -mfpu=fpv4-sp-d16 -mfloat-abi=hard -Os
+   -ffunction-sections -fdata-sections`` and prints its object size, then links
+   ``firmware/example`` (the main loop, stub board) with
+   ``--specs=nosys.specs -Wl,--gc-sections`` four times (no kit, link only,
+   estimator only, both) to show what each part really adds to flash and RAM,
+   libm and libgcc included; then a static count of the instructions of
+   ``ebike_observer_step`` from the disassembly.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+FW = ROOT / "firmware"
+KIT = [FW / "ebike_link.c", FW / "ebike_estimator.c", FW / "ebike_wire.c"]
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+ARM = ["-mcpu=cortex-m4", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-Os",
+       "-ffunction-sections", "-fdata-sections"]
+ARM_LINK = ["--specs=nosys.specs", "-Wl,--gc-sections"]
+PARTS = {"link": ["ebike_link.c"], "estimator": ["ebike_estimator.c", "ebike_wire.c"]}
+LIBM = ("expf", "expm1f", "sinf", "cosf", "atan2f", "sqrtf", "floorf", "rintf")
+
+
+def run(cmd: list[str], **kw) -> str:
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False, **kw)
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stdout}{done.stderr}")
+    return done.stdout
+
+
+def host_mhz() -> float | None:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return None
+    m = re.search(r"cpu MHz\s*:\s*([\d.]+)", text)
+    return float(m.group(1)) if m else None
+
+
+def host(tmp: Path) -> None:
+    cc = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if cc is None:
+        print("host: no C compiler, skipped")
+        return
+    mhz = host_mhz()
+    print(f"host: {cc} -O2, {mhz or '?'} MHz (ns per call, best of 5 runs of 200 000)")
+    for variant, defines in (("float", []), ("double", ["-DEBIKE_USE_DOUBLE"])):
+        exe = tmp / f"bench_{variant}"
+        run([cc, *STRICT, "-O2", *defines, f"-I{FW}", str(FW / "tools" / "bench.c"),
+             *map(str, KIT), "-lm", "-o", str(exe)])
+        figures = dict(line.split() for line in run([str(exe)]).splitlines() if line.strip())
+        cycles = (f", ~{float(figures['step_fixed_ns']) * mhz / 1000:.0f} host cycles"
+                  if mhz else "")
+        print(f"  {variant:6s} step {figures['step_fixed_ns']} ns{cycles}; "
+              f"varying steps {figures['step_varying_ns']} ns "
+              f"({figures['recomputes_per_step']} recomputes/step); "
+              f"recompute alone {figures['coef_recompute_ns']} ns; "
+              f"SENSOR frame {figures['sensor_frame_ns']} ns, "
+              f"ESTIMATE frame {figures['estimate_frame_ns']} ns; "
+              f"sizeof(ebike_observer) {figures['sizeof_observer']} B")
+
+
+def size_of(path: Path) -> tuple[int, int, int]:
+    """(text, data, bss) from arm-none-eabi-size."""
+    last = run(["arm-none-eabi-size", str(path)]).splitlines()[-1].split()
+    return int(last[0]), int(last[1]), int(last[2])
+
+
+def cortex_m4(tmp: Path) -> None:
+    gcc = shutil.which("arm-none-eabi-gcc")
+    if gcc is None:
+        print("cortex-m4f: arm-none-eabi-gcc not found, skipped "
+              "(apt-get install gcc-arm-none-eabi)")
+        return
+    version = run([gcc, "--version"]).splitlines()[0]
+    print(f"cortex-m4f: {version}\n  flags: {' '.join(ARM)}")
+    print("  objects (text/data/bss bytes):")
+    objects = {}
+    for src in [*KIT, FW / "example" / "main.c"]:
+        obj = tmp / (src.stem + ".o")
+        run([gcc, *STRICT, "-Wdouble-promotion", *ARM, f"-I{FW}", "-c", str(src), "-o",
+             str(obj)])
+        objects[src.name] = obj
+        t, d, b = size_of(obj)
+        print(f"    {src.name:18s} {t:6d} {d:5d} {b:5d}")
+    print("  linked example (firmware/example, stub board), " + " ".join(ARM_LINK) + ":")
+    images = {}
+    for name, defines in (("no kit", ["-DEXAMPLE_NO_LINK", "-DEXAMPLE_NO_ESTIMATOR"]),
+                          ("link only", ["-DEXAMPLE_NO_ESTIMATOR"]),
+                          ("estimator only", ["-DEXAMPLE_NO_LINK"]),
+                          ("link + estimator", [])):
+        elf = tmp / (name.replace(" ", "_").replace("+", "and") + ".elf")
+        run([gcc, *STRICT, *ARM, *defines, "-DBOARD_STUB_NO_STDIO", f"-I{FW}",
+             str(FW / "example" / "main.c"), str(FW / "example" / "board_stub.c"),
+             *map(str, KIT), *ARM_LINK, "-lm", "-o", str(elf)])
+        images[name] = size_of(elf)
+    base = images["no kit"]
+    for name, (t, d, b) in images.items():
+        extra = "" if name == "no kit" else (
+            f"  -> adds flash {t + d - base[0] - base[1]} B, RAM {d + b - base[1] - base[2]} B")
+        print(f"    {name:17s} text {t:6d} data {d:5d} bss {b:5d}{extra}")
+    syms = run(["arm-none-eabi-nm", "--size-sort", "-S", str(tmp / "link_and_estimator.elf")])
+    sizes: dict[str, int] = {}
+    for line in syms.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[2].lower() in "tw":
+            sizes[parts[3]] = int(parts[1], 16)
+    libm = {k: v for k, v in sizes.items()
+            if k in LIBM or k.startswith(("__ieee754", "__kernel", "__math", "__aeabi"))}
+    kit = {k: v for k, v in sizes.items() if k.startswith("ebike_")}
+    print(f"    kit functions linked: {sum(kit.values())} B; libm/libgcc functions they pull in: "
+          f"{sum(libm.values())} B ({', '.join(f'{k} {v}' for k, v in sorted(libm.items()))})")
+    step_report(tmp / "link_and_estimator.elf")
+
+
+def step_report(elf: Path) -> None:
+    """Static instruction count of ebike_observer_step (a hot-path proxy, no simulator)."""
+    dis = run(["arm-none-eabi-objdump", "-d", "--no-show-raw-insn", str(elf)])
+    m = re.search(r"<ebike_observer_step>:\n(.*?)\n\n", dis, re.S)
+    if not m:
+        print("  ebike_observer_step not found in the disassembly")
+        return
+    insns = [ln.split("\t", 2)[1:] for ln in m.group(1).splitlines() if "\t" in ln]
+    ops = [i[0].strip() for i in insns if i]
+    calls = [i[1].strip() for i in insns if i and i[0].strip() in ("bl", "blx")]
+    vfp = sum(op.startswith("v") for op in ops)
+    slow = sum(op.startswith(("vdiv", "vsqrt")) for op in ops)
+    targets = sorted({re.sub(r".*<(.*)>.*", r"\1", c) for c in calls})
+    print(f"  ebike_observer_step: {len(ops)} instructions in the function (both branches), "
+          f"{vfp} of them FPU ({slow} vdiv/vsqrt at 14 cycles); calls: "
+          f"{', '.join(f'{t} x{sum(t in c for c in calls)}' for t in targets)}")
+
+
+def main() -> int:
+    with tempfile.TemporaryDirectory(prefix="bench-firmware-") as d:
+        tmp = Path(d)
+        host(tmp)
+        cortex_m4(tmp)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
