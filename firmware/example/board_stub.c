@@ -19,6 +19,7 @@ static uint32_t n_samples = 2u * 60u * RATE_HZ;
 static uint32_t k;
 static uint32_t rng = 12345u;
 static float distance_m;
+static float next_edge_m = 2.1f / 90.0f;
 static uint32_t last_edge_us;
 static uint32_t period_us;
 static uint16_t ticks;
@@ -70,14 +71,22 @@ int board_imu_read(board_imu *imu)
     imu->gyr[2] = (int16_t)noise(20.0f);
     imu->ranges = 0;
     imu->saturated = 0;
-    /* encoder: an edge every circumference / ticks_per_rev of travel */
+    /* encoder: an edge every circumference / ticks_per_rev of travel, timed in between
+     * samples as a capture timer would (speed linear over the step) */
     v1 = speed_at((float)k / (float)RATE_HZ);
-    distance_m += 0.5f * (v0 + v1) / (float)RATE_HZ;
-    while (distance_m >= 2.1f / 90.0f) {
-        distance_m -= 2.1f / 90.0f;
-        ticks++;
-        period_us = imu->t_us - last_edge_us;
-        last_edge_us = imu->t_us;
+    {
+        float d0 = distance_m;
+        float d1 = d0 + 0.5f * (v0 + v1) / (float)RATE_HZ;
+        float t0 = (float)(imu->t_us - 1000000u / RATE_HZ);
+        while (next_edge_m <= d1 && d1 > d0) {
+            float t_edge = t0 + (next_edge_m - d0) / (d1 - d0) * (1e6f / (float)RATE_HZ);
+            uint32_t edge_us = (uint32_t)(t_edge + 0.5f);
+            ticks++;
+            period_us = edge_us - last_edge_us;
+            last_edge_us = edge_us;
+            next_edge_m += 2.1f / 90.0f;
+        }
+        distance_m = d1;
     }
     (void)COUNTS_PER_DPS;
     return 1;
