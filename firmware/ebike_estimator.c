@@ -411,13 +411,14 @@ void ebike_step_coef_compute(const ebike_observer *obs, uint32_t step_us, ebike_
     cplx weights[3];
     int j;
     c->step_us = step_us;
-    c->e_r = R_EXP(obs->mu_r * h);
-    c->phi_r = r_expm1(obs->mu_r * h) / obs->mu_r;
-    c->e_c = c_exp(c_scale(obs->mu_c, h));
-    c->phi_c = c_phi(obs->mu_c, h);
-    e_n = c_exp(c_scale(obs->nu, h));
-    c->e_n = e_n;
-    c->phi_n = c_phi(obs->nu, h);
+    /* e^{lambda h} - 1, not e^{lambda h}: see the recurrences in ebike_observer_step. */
+    c->em1_r = r_expm1(obs->mu_r * h);
+    c->phi_r = c->em1_r / obs->mu_r;
+    c->em1_c = c_expm1(c_scale(obs->mu_c, h));
+    c->phi_c = c_div(c->em1_c, obs->mu_c);
+    c->em1_n = c_expm1(c_scale(obs->nu, h));
+    c->phi_n = c_div(c->em1_n, obs->nu);
+    e_n = c_exp(c_scale(obs->nu, h)); /* not 1 + em1_n: that cancels once e^{nu h} is small */
     mus[0] = cx(obs->mu_r, R(0.0));
     mus[1] = obs->mu_c;
     mus[2] = c_conj(obs->mu_c);
@@ -545,10 +546,13 @@ void ebike_observer_step(ebike_observer *obs, const ebike_sample *s, ebike_outpu
                 c_add(c_add(c_scale(k->d1[0], obs->q_r), c_scale(k->d2[0], beta_r)),
                       c_add(c_mul(k->d1[1], obs->q_c), c_mul(k->d2[1], beta_c))),
                 c_add(c_mul(k->d1[2], c_conj(obs->q_c)), c_mul(k->d2[2], c_conj(beta_c))));
-            obs->q_r = k->e_r * obs->q_r + k->phi_r * beta_r;
-            obs->q_c = c_add(c_mul(k->e_c, obs->q_c), c_mul(k->phi_c, beta_c));
-            obs->p = c_add(c_add(c_mul(k->e_n, obs->p), c_mul(k->phi_n, gamma)),
-                           c_mul(bb, a_int));
+            /* s += (e^{lambda h} - 1) s + drive: the fixed point -drive / (e^{lambda h} - 1)
+             * then carries the relative rounding of e^{lambda h} - 1, not of e^{lambda h}
+             * (100 times larger at 100 Hz: a 2e-4 degree roll bias in float). */
+            obs->q_r += k->em1_r * obs->q_r + k->phi_r * beta_r;
+            obs->q_c = c_add(obs->q_c, c_add(c_mul(k->em1_c, obs->q_c), c_mul(k->phi_c, beta_c)));
+            obs->p = c_add(obs->p, c_add(c_add(c_mul(k->em1_n, obs->p), c_mul(k->phi_n, gamma)),
+                                         c_mul(bb, a_int)));
         }
         physical(obs, x);
     }

@@ -130,9 +130,9 @@ typedef struct {
 /* Exact zero-order-hold coefficients for one step h (docs/observer.md, section 5). */
 typedef struct {
     uint32_t step_us;      /* 0: slot empty */
-    ebike_real e_r, phi_r; /* e^{mu_r h}, (e^{mu_r h} - 1) / mu_r */
-    ebike_cplx e_c, phi_c; /* the same for mu_c */
-    ebike_cplx e_n, phi_n; /* the same for nu (L_a) */
+    ebike_real em1_r, phi_r; /* e^{mu_r h} - 1, (e^{mu_r h} - 1) / mu_r */
+    ebike_cplx em1_c, phi_c; /* the same for mu_c */
+    ebike_cplx em1_n, phi_n; /* the same for nu (L_a) */
     ebike_cplx d1[3], d2[3]; /* V[1,j] D1(nu, mu_j, h), V[1,j] D2(nu, mu_j, h) */
 } ebike_step_coef;
 

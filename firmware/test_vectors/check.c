@@ -29,8 +29,8 @@ static const char *const names[N_CHECKED] = {
 
 /* float32: what rounding in the state and its modal coordinates costs over a minute
  * (docs/firmware.md, "float32"); double: agreement with the Python to rounding. */
-static const double tol_float[N_CHECKED] = {5e-4, 5e-4, 5e-4, 5e-4, 1e-4,
-                                            5e-5, 5e-5, 5e-5, 5e-4, 0.01};
+static const double tol_float[N_CHECKED] = {1e-4, 1e-4, 1e-4, 1e-4, 5e-5,
+                                            5e-6, 5e-6, 5e-6, 1e-4, 2e-3};
 #define TOL_DOUBLE 1e-9
 
 static int read_fields(FILE *f, double *v, int n)

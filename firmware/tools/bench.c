@@ -99,7 +99,7 @@ int main(void)
     t0 = now_ns();
     for (k = 0; k < N; k++) {
         ebike_step_coef_compute(&obs, 9000u + (uint32_t)(k % 2000), &coef);
-        sink += coef.e_r;
+        sink += coef.em1_r;
     }
     printf("coef_recompute_ns %.1f\n", (now_ns() - t0) / N);
 

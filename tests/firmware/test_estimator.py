@@ -86,6 +86,8 @@ def test_c_observer_agrees_with_python_on_the_shipped_rides(build_kit, recording
     assert within_bounds(a), a
     if variant == "double":
         assert_same_as_python(out, ride.reference)
+    else:  # what float32 does with care (docs/firmware.md, "float32"): 100 times inside
+        assert a["roll_deg"] < 1e-4 and a["pitch_deg"] < 1e-4 and a["force_N"] < 1e-3, a
 
 
 @pytest.mark.parametrize("variant", ["float-fault", "double-fault"])
@@ -268,4 +270,4 @@ def test_float_step_coefficients_are_the_double_ones_to_float_precision(build_ki
         scale = np.maximum(np.abs(b), 1e-30)
         # a coefficient that has decayed to nothing (e^{-50}) only needs to be nothing in float
         err = np.where(np.abs(b) < 1e-30, np.abs(a), np.abs(a - b) / scale)
-        assert err.max() < 3e-6, (step_us, err)
+        assert err.max() < 1e-5, (step_us, err)  # float eps 6e-8, times the conditioning
