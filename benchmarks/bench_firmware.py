@@ -33,7 +33,6 @@ ARM = ["-mcpu=cortex-m4", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-Os",
        "-ffunction-sections", "-fdata-sections"]
 ARM_LINK = ["--specs=nosys.specs", "-Wl,--gc-sections"]
 PARTS = {"link": ["ebike_link.c"], "estimator": ["ebike_estimator.c", "ebike_wire.c"]}
-LIBM = ("expf", "expm1f", "sinf", "cosf", "atan2f", "sqrtf", "floorf", "rintf")
 
 
 def run(cmd: list[str], **kw) -> str:
@@ -114,36 +113,64 @@ def cortex_m4(tmp: Path) -> None:
         extra = "" if name == "no kit" else (
             f"  -> adds flash {t + d - base[0] - base[1]} B, RAM {d + b - base[1] - base[2]} B")
         print(f"    {name:17s} text {t:6d} data {d:5d} bss {b:5d}{extra}")
-    syms = run(["arm-none-eabi-nm", "--size-sort", "-S", str(tmp / "link_and_estimator.elf")])
-    sizes: dict[str, int] = {}
-    for line in syms.splitlines():
-        parts = line.split()
-        if len(parts) == 4 and parts[2].lower() in "tw":
-            sizes[parts[3]] = int(parts[1], 16)
-    libm = {k: v for k, v in sizes.items()
-            if k in LIBM or k.startswith(("__ieee754", "__kernel", "__math", "__aeabi"))}
-    kit = {k: v for k, v in sizes.items() if k.startswith("ebike_")}
-    print(f"    kit functions linked: {sum(kit.values())} B; libm/libgcc functions they pull in: "
-          f"{sum(libm.values())} B ({', '.join(f'{k} {v}' for k, v in sorted(libm.items()))})")
+    kit_names = set()
+    for name in ("ebike_link.c", "ebike_estimator.c", "ebike_wire.c"):
+        kit_names |= set(symbols(objects[name]))
+    base_syms = symbols(tmp / "no_kit.elf")
+    for image, label in (("link_only.elf", "link only"), ("estimator_only.elf", "estimator only"),
+                         ("link_and_estimator.elf", "link + estimator")):
+        added = {k: v for k, v in symbols(tmp / image).items() if k not in base_syms}
+        kit = sum(v for k, v in added.items() if k in kit_names)
+        lib = {k: v for k, v in added.items() if k not in kit_names}
+        top = ", ".join(f"{k} {v}" for k, v in sorted(lib.items(), key=lambda kv: -kv[1])[:8])
+        print(f"    {label}: flash in kit functions {kit} B, in libc/libm and the example's "
+              f"glue {sum(lib.values())} B ({top})")
     step_report(tmp / "link_and_estimator.elf")
 
 
+def symbols(path: Path) -> dict[str, int]:
+    """Sized flash symbols (code and read-only data, not RAM) of an object or image."""
+    out: dict[str, int] = {}
+    for line in run(["arm-none-eabi-nm", "-S", "--size-sort", str(path)]).splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[2] not in "bBdD":
+            out[parts[3]] = out.get(parts[3], 0) + int(parts[1], 16)
+    return out
+
+
+def function_sizes(dis: str) -> dict[str, list[str]]:
+    """Instruction mnemonics of every function in an ``objdump -d`` listing."""
+    out: dict[str, list[str]] = {}
+    for m in re.finditer(r"<([\w.]+)>:\n(.*?)(?:\n\n|\Z)", dis, re.S):
+        out[m.group(1)] = [ln.split("\t")[1].strip() for ln in m.group(2).splitlines()
+                           if ln.count("\t") >= 1 and len(ln.split("\t")) > 1]
+    return out
+
+
 def step_report(elf: Path) -> None:
-    """Static instruction count of ebike_observer_step (a hot-path proxy, no simulator)."""
+    """Static instruction counts of ebike_observer_step and what it calls (no simulator)."""
     dis = run(["arm-none-eabi-objdump", "-d", "--no-show-raw-insn", str(elf)])
-    m = re.search(r"<ebike_observer_step>:\n(.*?)\n\n", dis, re.S)
-    if not m:
+    funcs = function_sizes(dis)
+    body = funcs.get("ebike_observer_step")
+    if not body:
         print("  ebike_observer_step not found in the disassembly")
         return
-    insns = [ln.split("\t", 2)[1:] for ln in m.group(1).splitlines() if "\t" in ln]
-    ops = [i[0].strip() for i in insns if i]
-    calls = [i[1].strip() for i in insns if i and i[0].strip() in ("bl", "blx")]
-    vfp = sum(op.startswith("v") for op in ops)
-    slow = sum(op.startswith(("vdiv", "vsqrt")) for op in ops)
-    targets = sorted({re.sub(r".*<(.*)>.*", r"\1", c) for c in calls})
-    print(f"  ebike_observer_step: {len(ops)} instructions in the function (both branches), "
-          f"{vfp} of them FPU ({slow} vdiv/vsqrt at 14 cycles); calls: "
-          f"{', '.join(f'{t} x{sum(t in c for c in calls)}' for t in targets)}")
+    m = re.search(r"<ebike_observer_step>:\n(.*?)(?:\n\n|\Z)", dis, re.S)
+    calls = re.findall(r"\tbl\s+\w+ <([\w.]+)>", m.group(1))
+    vfp = sum(op.startswith("v") for op in body)
+    slow = sum(op.startswith(("vdiv", "vsqrt")) for op in body)
+    print(f"  ebike_observer_step: {len(body)} instructions (both branches), {vfp} FPU "
+          f"({slow} vdiv/vsqrt, 14 cycles each); calls per sample: "
+          + ", ".join(f"{c} x{calls.count(c)}" for c in sorted(set(calls))))
+    # the hot path: every call but the coefficient recomputation, each callee counted whole
+    callees = {"atan2f": ("atan2f", "__ieee754_atan2f", "atanf"),
+               "sqrtf": ("sqrtf", "__ieee754_sqrtf")}
+    total = len(body)
+    for c in set(calls) - {"ebike_step_coef_compute"}:
+        n = sum(len(funcs.get(f, [])) for f in callees.get(c, (c,)))
+        total += n * calls.count(c)
+    print(f"  hot path (fixed step, no restart), static upper bound: {total} instructions "
+          f"(every instruction of each callee counted once per call)")
 
 
 def main() -> int:
