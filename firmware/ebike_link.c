@@ -27,17 +27,21 @@ uint16_t ebike_crc16(const uint8_t *data, size_t len)
     return ebike_crc16_update(0xFFFFu, data, len);
 }
 
-size_t ebike_cobs_encode(const uint8_t *in, size_t len, uint8_t *out, size_t cap)
+/* COBS of the concatenation a || b (payload and CRC) without copying them together. */
+static size_t cobs_encode2(const uint8_t *a, size_t na, const uint8_t *b, size_t nb, uint8_t *out,
+                           size_t cap)
 {
     size_t i;
+    size_t len = na + nb;
     size_t o = 1;       /* next output byte */
     size_t code_at = 0; /* where the current block's code goes */
     uint8_t code = 1;   /* current block length + 1 */
-    if (cap < 1 || (in == NULL && len > 0) || out == NULL) {
+    if (cap < 1 || out == NULL) {
         return 0;
     }
     for (i = 0; i < len; i++) {
-        if (in[i] == 0) {
+        uint8_t byte = i < na ? a[i] : b[i - na];
+        if (byte == 0) {
             out[code_at] = code;
             if (o >= cap) {
                 return 0;
@@ -48,7 +52,7 @@ size_t ebike_cobs_encode(const uint8_t *in, size_t len, uint8_t *out, size_t cap
             if (o >= cap) {
                 return 0;
             }
-            out[o++] = in[i];
+            out[o++] = byte;
             code++;
             /* A full block of 254 data bytes has no implied zero. Start the
              * next block only if data follows (no trailing 0x01 after a full
@@ -65,6 +69,14 @@ size_t ebike_cobs_encode(const uint8_t *in, size_t len, uint8_t *out, size_t cap
     }
     out[code_at] = code;
     return o;
+}
+
+size_t ebike_cobs_encode(const uint8_t *in, size_t len, uint8_t *out, size_t cap)
+{
+    if (in == NULL && len > 0) {
+        return 0;
+    }
+    return cobs_encode2(in, len, NULL, 0, out, cap);
 }
 
 size_t ebike_cobs_decode(const uint8_t *in, size_t len, uint8_t *out, size_t cap)
@@ -103,20 +115,17 @@ void ebike_link_init(ebike_link *link)
 
 size_t ebike_frame_payload(const uint8_t *payload, size_t len, uint8_t *out, size_t cap)
 {
-    uint8_t data[EBIKE_MAX_PAYLOAD + 2];
+    uint8_t crc_le[2];
     uint16_t crc;
     size_t n;
-    if (payload == NULL || out == NULL || len < EBIKE_MIN_PAYLOAD || len > EBIKE_MAX_PAYLOAD) {
+    if (payload == NULL || out == NULL || len < EBIKE_MIN_PAYLOAD || len > EBIKE_MAX_PAYLOAD ||
+        cap < 1) {
         return 0;
     }
-    memcpy(data, payload, len);
     crc = ebike_crc16(payload, len);
-    data[len] = (uint8_t)(crc & 0xFFu);
-    data[len + 1] = (uint8_t)(crc >> 8);
-    if (cap < 1) {
-        return 0;
-    }
-    n = ebike_cobs_encode(data, len + 2, out, cap - 1);
+    crc_le[0] = (uint8_t)(crc & 0xFFu);
+    crc_le[1] = (uint8_t)(crc >> 8);
+    n = cobs_encode2(payload, len, crc_le, 2, out, cap - 1);
     if (n == 0) {
         return 0;
     }

@@ -84,9 +84,9 @@ int main(void)
     ebike_sensor_msg msg = {{1, 2, 16393}, {3, -4, 5}, 5000, 123, 250, 0, 0};
     ebike_estimate_msg est = {{-9806, 10, -200}, 30, 5000, 100, -250, 300};
     uint8_t frame[EBIKE_FRAME_MAX];
-    double t0, sink = 0;
+    double t0, best[3], sink = 0;
     size_t bytes = 0;
-    int k;
+    int k, r;
 
     make_ride(0);
     printf("step_fixed_ns %.1f\n", time_steps(5));
@@ -96,27 +96,36 @@ int main(void)
 
     ebike_config_default(&cfg);
     ebike_observer_init(&obs, &cfg);
-    t0 = now_ns();
-    for (k = 0; k < N; k++) {
-        ebike_step_coef_compute(&obs, 9000u + (uint32_t)(k % 2000), &coef);
-        sink += coef.em1_r;
-    }
-    printf("coef_recompute_ns %.1f\n", (now_ns() - t0) / N);
+    best[0] = best[1] = best[2] = 1e30;
+    for (r = 0; r < 5; r++) { /* best of 5, as for the steps: the host may be busy */
+        t0 = now_ns();
+        for (k = 0; k < N; k++) {
+            ebike_step_coef_compute(&obs, 9000u + (uint32_t)(k % 2000), &coef);
+            sink += coef.em1_r;
+        }
+        t0 = (now_ns() - t0) / N;
+        best[0] = t0 < best[0] ? t0 : best[0];
 
-    ebike_link_init(&link);
-    link.hello_sent = 1;
-    t0 = now_ns();
-    for (k = 0; k < N; k++) {
-        msg.acc[0] = (int16_t)k;
-        bytes += ebike_link_sensor(&link, (uint32_t)k, &msg, frame, sizeof frame);
+        ebike_link_init(&link);
+        link.hello_sent = 1;
+        t0 = now_ns();
+        for (k = 0; k < N; k++) {
+            msg.acc[0] = (int16_t)k;
+            bytes += ebike_link_sensor(&link, (uint32_t)k, &msg, frame, sizeof frame);
+        }
+        t0 = (now_ns() - t0) / N;
+        best[1] = t0 < best[1] ? t0 : best[1];
+        t0 = now_ns();
+        for (k = 0; k < N; k++) {
+            est.v_mm_s = (int16_t)k;
+            bytes += ebike_link_estimate(&link, (uint32_t)k, &est, frame, sizeof frame);
+        }
+        t0 = (now_ns() - t0) / N;
+        best[2] = t0 < best[2] ? t0 : best[2];
     }
-    printf("sensor_frame_ns %.1f\n", (now_ns() - t0) / N);
-    t0 = now_ns();
-    for (k = 0; k < N; k++) {
-        est.v_mm_s = (int16_t)k;
-        bytes += ebike_link_estimate(&link, (uint32_t)k, &est, frame, sizeof frame);
-    }
-    printf("estimate_frame_ns %.1f\n", (now_ns() - t0) / N);
+    printf("coef_recompute_ns %.1f\n", best[0]);
+    printf("sensor_frame_ns %.1f\n", best[1]);
+    printf("estimate_frame_ns %.1f\n", best[2]);
     printf("sizeof_observer %u\n", (unsigned)sizeof(ebike_observer));
     printf("sizeof_real %u\n", (unsigned)sizeof(ebike_real));
     if (sink == 0.5 || bytes == 1) {
