@@ -39,9 +39,9 @@ static cplx c_div(cplx a, cplx b)
 static real c_abs2(cplx a) { return a.re * a.re + a.im * a.im; }
 
 /*
- * sin and cos, and e^x - 1, for the step coefficients. The double build uses libm.
+ * sin and cos, e^x and e^x - 1, for the step coefficients. The double build uses libm.
  * The float build has its own: on a Cortex-M newlib's sinf/cosf bring a 2.6 KB
- * argument reduction for |x| up to 1e38 and expm1f 0.6 KB, while the arguments here
+ * argument reduction for |x| up to 1e38, expm1f 0.6 KB and expf 0.6 KB, while the arguments here
  * are Im(mu) h and mu h, a few radians at most for any step that is not a restart
  * (for larger ones the coefficients they rotate have decayed to 0 in float anyway).
  */
@@ -53,6 +53,7 @@ static void r_sincos(real x, real *s, real *c)
 }
 
 static real r_expm1(real x) { return expm1(x); }
+static real r_exp(real x) { return exp(x); }
 #else
 static void r_sincos(real x, real *s, real *c)
 {
@@ -75,6 +76,32 @@ static void r_sincos(real x, real *s, real *c)
     }
 }
 
+/* e^x: x = k ln 2 + r, |r| <= ln 2 / 2, Taylor to r^7 (truncation below 5e-9), times 2^k put
+ * straight into the exponent bits (in two halves, so that k down to -149 gives denormals). */
+static real r_exp(real x)
+{
+    real fk, r, p, scale;
+    long k;
+    uint32_t bits;
+    if (x < R(-103.0)) {
+        return R(0.0);
+    }
+    if (x > R(88.0)) {
+        x = R(88.0); /* never reached here: every exponent is Re(lambda) h <= 0 */
+    }
+    fk = x * R(1.44269504088896341) + (x >= 0 ? R(0.5) : R(-0.5));
+    k = (long)fk;
+    r = (x - (real)k * R(0.693359375)) - (real)k * R(-2.12194440e-4);
+    p = R(1.0) + r * (R(1.0) + r * (R(0.5) + r * (R(1.0) / R(6.0) + r * (R(1.0) / R(24.0) +
+        r * (R(1.0) / R(120.0) + r * (R(1.0) / R(720.0) + r * (R(1.0) / R(5040.0))))))));
+    bits = (uint32_t)(k / 2 + 127) << 23;
+    memcpy(&scale, &bits, sizeof scale);
+    p *= scale;
+    bits = (uint32_t)(k - k / 2 + 127) << 23;
+    memcpy(&scale, &bits, sizeof scale);
+    return p * scale;
+}
+
 static real r_expm1(real x)
 {
     if (R_FABS(x) < R(0.5)) { /* Taylor to x^8: truncation below 2e-8 relative */
@@ -82,14 +109,14 @@ static real r_expm1(real x)
                x * (R(1.0) / R(120.0) + x * (R(1.0) / R(720.0) + x * (R(1.0) / R(5040.0) +
                x * (R(1.0) / R(40320.0)))))))));
     }
-    return R_EXP(x) - R(1.0); /* |e^x - 1| > 0.39: no cancellation */
+    return r_exp(x) - R(1.0); /* |e^x - 1| > 0.39: no cancellation */
 }
 #endif
 
 /* e^z */
 static cplx c_exp(cplx z)
 {
-    real m = R_EXP(z.re), s, c;
+    real m = r_exp(z.re), s, c;
     r_sincos(z.im, &s, &c);
     return cx(m * c, m * s);
 }
@@ -101,7 +128,7 @@ static cplx c_expm1(cplx z)
     real s, c, cos_y;
     r_sincos(R(0.5) * z.im, &s, &c);
     cos_y = R(1.0) - R(2.0) * s * s;
-    return cx(r_expm1(z.re) * cos_y - R(2.0) * s * s, R_EXP(z.re) * R(2.0) * s * c);
+    return cx(r_expm1(z.re) * cos_y - R(2.0) * s * s, r_exp(z.re) * R(2.0) * s * c);
 }
 
 /* phi(lambda, h) = (e^{lambda h} - 1) / lambda */

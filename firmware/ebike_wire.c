@@ -52,20 +52,30 @@ int ebike_wire_sample(const ebike_sensor_msg *msg, uint32_t t_us, const ebike_mo
     return 0;
 }
 
-/* rint, then saturate to int16 (np.clip(np.rint(x), -32768, 32767)); NaN gives 0. */
+/* np.clip(np.rint(x), -32768, 32767): round half to even, saturate; NaN gives 0. Without
+ * rintf (184 bytes of newlib for what a truncation and two tests do here). */
 static int16_t to_i16(ebike_real x)
 {
-    ebike_real r = R_RINT(x);
-    if (!(r == r)) {
+    ebike_real t, f;
+    long n;
+    if (!(x == x)) {
         return 0;
     }
-    if (r <= R(-32768.0)) {
-        return INT16_MIN;
-    }
-    if (r >= R(32767.0)) {
+    if (x >= R(32767.0)) {
         return INT16_MAX;
     }
-    return (int16_t)r;
+    if (x <= R(-32768.0)) {
+        return INT16_MIN;
+    }
+    n = (long)x; /* toward zero */
+    t = (ebike_real)n;
+    f = x - t;   /* exact: |x| < 2^15 */
+    if (f > R(0.5) || (f == R(0.5) && (n & 1))) {
+        n++;
+    } else if (f < R(-0.5) || (f == R(-0.5) && (n & 1))) {
+        n--;
+    }
+    return (int16_t)(n > 32767 ? 32767 : n);
 }
 
 int16_t ebike_wire_force_dN(ebike_real force_N)

@@ -271,3 +271,17 @@ def test_float_step_coefficients_are_the_double_ones_to_float_precision(build_ki
         # a coefficient that has decayed to nothing (e^{-50}) only needs to be nothing in float
         err = np.where(np.abs(b) < 1e-30, np.abs(a), np.abs(a - b) / scale)
         assert err.max() < 1e-5, (step_us, err)  # float eps 6e-8, times the conditioning
+
+
+HALVES = [0.05, 0.15, 0.25, -0.05, -0.25, 0.0, -0.0, 3276.65, 3276.75, 3276.8, -3276.85,
+          -3276.75, 1e9, -1e9, float("nan"), 0.44999, 12.25]
+
+
+@settings(derandomize=True, deadline=None, max_examples=300,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@seed(16)
+@given(force=st.floats(-4000, 4000) | st.sampled_from(HALVES))
+def test_force_to_wire_rounds_half_to_even_and_saturates_as_numpy(kit, force):
+    expected = np.clip(np.rint(force * 10.0), -32768, 32767)
+    got = kit.lib.ebike_wire_force_dN(force)
+    assert got == (0 if np.isnan(expected) else int(expected))
