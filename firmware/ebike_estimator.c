@@ -39,11 +39,14 @@ static cplx c_div(cplx a, cplx b)
 static real c_abs2(cplx a) { return a.re * a.re + a.im * a.im; }
 
 /*
- * sin and cos, e^x and e^x - 1, for the step coefficients. The double build uses libm.
- * The float build has its own: on a Cortex-M newlib's sinf/cosf bring a 2.6 KB
- * argument reduction for |x| up to 1e38, expm1f 0.6 KB and expf 0.6 KB, while the arguments here
- * are Im(mu) h and mu h, a few radians at most for any step that is not a restart
- * (for larger ones the coefficients they rotate have decayed to 0 in float anyway).
+ * sin and cos, e^x and e^x - 1 for the step coefficients, atan2 for the angles. The
+ * double build uses libm. The float build has its own: on a Cortex-M, newlib's
+ * sinf/cosf bring a 2.6 KB argument reduction for |x| up to 1e38, expm1f, expf and
+ * atan2f + atanf 0.6, 0.6 and 0.8 KB, while the arguments here are Im(mu) h and mu h,
+ * a few radians at most for any step that is not a restart (for larger ones the
+ * coefficients they rotate have decayed to 0 in float anyway), and the kit's versions
+ * are as accurate as newlib's on them (tests/firmware hold every float coefficient to
+ * the double one within 1e-5 relative, and the angles to the Python's).
  */
 #ifdef EBIKE_USE_DOUBLE
 static void r_sincos(real x, real *s, real *c)
@@ -54,6 +57,7 @@ static void r_sincos(real x, real *s, real *c)
 
 static real r_expm1(real x) { return expm1(x); }
 static real r_exp(real x) { return exp(x); }
+static real r_atan2(real y, real x) { return atan2(y, x); }
 #else
 static void r_sincos(real x, real *s, real *c)
 {
@@ -110,6 +114,38 @@ static real r_expm1(real x)
                x * (R(1.0) / R(40320.0)))))))));
     }
     return r_exp(x) - R(1.0); /* |e^x - 1| > 0.39: no cancellation */
+}
+
+/*
+ * atan2 for roll and pitch, 760 bytes less than newlib's atan2f + atanf. The ratio
+ * a = min/max of |y|, |x| is in [0, 1]; above tan(pi/12), atan a = pi/6 + atan t with
+ * t = (sqrt3 a - 1) / (a + sqrt3), |t| <= tan(pi/12); then a Taylor polynomial to t^13
+ * (truncation below 2e-10) and the octant. Absolute error about 1e-7 rad (1 to 2 ulp
+ * of pi).
+ */
+static real r_atan2(real y, real x)
+{
+    real ax = R_FABS(x), ay = R_FABS(y), a, t, t2, r;
+    int reduced;
+    if (ay == 0 && ax == 0) {
+        return x < 0 ? (y < 0 ? R(-3.14159265358979324) : R(3.14159265358979324)) : y;
+    }
+    a = ax >= ay ? ay / ax : ax / ay;
+    reduced = a > R(0.267949192431122706);
+    t = reduced ? (a * R(1.73205080756887729) - R(1.0)) / (a + R(1.73205080756887729)) : a;
+    t2 = t * t;
+    r = t * (R(1.0) + t2 * (R(-1.0) / R(3.0) + t2 * (R(1.0) / R(5.0) + t2 * (R(-1.0) / R(7.0) +
+        t2 * (R(1.0) / R(9.0) + t2 * (R(-1.0) / R(11.0) + t2 * (R(1.0) / R(13.0))))))));
+    if (reduced) {
+        r += R(0.523598775598298873); /* pi / 6 */
+    }
+    if (ay > ax) {
+        r = R(1.57079632679489662) - r;
+    }
+    if (x < 0) {
+        r = R(3.14159265358979324) - r;
+    }
+    return y < 0 ? -r : r;
 }
 #endif
 
@@ -593,8 +629,8 @@ void ebike_observer_step(ebike_observer *obs, const ebike_sample *s, ebike_outpu
      * psi = atan2(-g3, sqrt(g1^2 + g2^2)) (docs/observer.md, section 1). */
     r12sq = x[0] * x[0] + x[1] * x[1];
     r12 = R_SQRT(r12sq);
-    out->roll_rad = R_ATAN2(x[1], -x[0]);
-    out->pitch_rad = R_ATAN2(-x[2], r12);
+    out->roll_rad = r_atan2(x[1], -x[0]);
+    out->pitch_rad = r_atan2(-x[2], r12);
     /* Eq. (16) with c_theta = -g1/r12, s_theta = g2/r12, c_psi = r12/|g|: no sin or cos. */
     if (r12sq > 0) {
         out->yaw_rate_radps = -(w1 * x[0] + w2 * x[1]) * R_SQRT(r12sq + x[2] * x[2]) / r12sq;

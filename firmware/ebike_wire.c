@@ -1,5 +1,5 @@
 /*
- * ebike_wire.c - wire units <-> SI (ebike_wire.h). C99, libm (rint) only.
+ * ebike_wire.c - wire units <-> SI (ebike_wire.h). C99, no libm.
  */
 #include "ebike_wire.h"
 
