@@ -7,6 +7,7 @@ loaded with ctypes (``firmware/ckit.py``).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,19 +58,15 @@ class Ride:
     reference: Estimates  # ebike_viz.observer.ShadowObserver on the same samples
 
 
-_RIDES: dict[str, Ride] = {}
-
-
+@functools.cache
 def load_ride(name: str) -> Ride:
-    """A shipped recording decoded by the bridge, with the Python observer's estimates."""
-    if name not in _RIDES:
-        stream = TelemetryStream()
-        parts = [stream.feed(c.data, c.host_mono_ns).samples
-                 for c in open_source(ROOT / "recordings" / name).chunks()]
-        stream.flush()
-        samples = SensorSamples.concat(parts)
-        _RIDES[name] = Ride(name, samples, ShadowObserver().process(samples))
-    return _RIDES[name]
+    """A shipped recording decoded by the bridge, with the Python observer's estimates (cached)."""
+    stream = TelemetryStream()
+    parts = [stream.feed(c.data, c.host_mono_ns).samples
+             for c in open_source(ROOT / "recordings" / name).chunks()]
+    stream.flush()
+    samples = SensorSamples.concat(parts)
+    return Ride(name, samples, ShadowObserver().process(samples))
 
 
 def sensor_records(name: str) -> tuple[np.ndarray, np.ndarray]:

@@ -189,6 +189,9 @@ def test_impossible_configurations_are_refused(kit, section, key, value):
         config, **{section: dataclasses.replace(getattr(config, section), **{key: value})})
     with pytest.raises(RuntimeError, match="ebike_observer_init returned -"):
         kit.observer(config)
+
+
+def test_a_zero_nominal_step_is_refused(kit):
     with pytest.raises(RuntimeError, match="returned -7"):
         kit.observer(nominal_step_us=0)
 
