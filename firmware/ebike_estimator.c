@@ -377,8 +377,8 @@ int ebike_observer_init(ebike_observer *obs, const ebike_config *cfg)
         obs->v_r[i] = v[i].re; /* real up to rounding: F and mu_r are real */
         obs->vi_r[i] = vi[i].re;
     }
-    /* Normalise the real mode (cross products of real rows are real; keep it tidy). */
-    eigvec3(f, obs->mu_c, obs->v_c, obs->vi_c);
+    eigvec3(f, obs->mu_c, obs->v_c, obs->vi_c); /* the conjugate mode is its conjugate */
+    /* modal drives of the z block: beta = vi G_b w */
     for (j = 0; j < 3; j++) {
         real sr = R(0.0);
         cplx sc = cx(R(0.0), R(0.0));

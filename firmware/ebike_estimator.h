@@ -55,6 +55,9 @@ extern "C" {
 #ifndef EBIKE_STEP_SLOTS
 #define EBIKE_STEP_SLOTS 2
 #endif
+#if EBIKE_STEP_SLOTS < 1 || EBIKE_STEP_SLOTS > 255
+#error "EBIKE_STEP_SLOTS must be 1 to 255"
+#endif
 
 /* ebike_sample.flags */
 #define EBIKE_SAMPLE_SPEED_STALE 0x01u /* no encoder edge for 0.5 s: speed is taken as 0 */

@@ -25,6 +25,7 @@ from firmware.ckit import (
     CMount,
     CSensor,
     c_samples,
+    compile_shared,
 )
 from firmware_bridge.framing import FrameDecoder
 from firmware_bridge.recording import open_source
@@ -288,3 +289,15 @@ def test_force_to_wire_rounds_half_to_even_and_saturates_as_numpy(kit, force):
     expected = np.clip(np.rint(force * 10.0), -32768, 32767)
     got = kit.lib.ebike_wire_force_dN(force)
     assert got == (0 if np.isnan(expected) else int(expected))
+
+
+@pytest.mark.parametrize("slots", [1, 4])
+def test_any_number_of_step_slots_gives_the_same_estimates(kit, tmp_path, slots):
+    """EBIKE_STEP_SLOTS trades RAM (92 B a slot in float) for recomputations, never results."""
+    other = CKit(compile_shared("double", tmp_path, extra=(f"-DEBIKE_STEP_SLOTS={slots}",)))
+    samples = jittered(load_ride("paper.mcap").samples.select(slice(1000, 3000)),
+                       np.random.default_rng(slots), 200)
+    rows = c_samples(samples, np.float64)
+    ref = ShadowObserver().process(samples)
+    assert_same_as_python(other.observer().run(rows), ref)
+    assert other.layout.observer_size == kit.layout.observer_size + (slots - 2) * 184
