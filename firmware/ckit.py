@@ -339,9 +339,11 @@ class CObserver:
         rc = kit.lib.ebike_observer_init(self._mem, ctypes.byref(config))
         if rc != 0:
             raise CKitError(f"ebike_observer_init returned {rc}")
+        self._last_segment: int | None = None
 
     def reset(self) -> None:
         self.kit.lib.ebike_observer_reset(self._mem)
+        self._last_segment = None
 
     def step_coefficients(self, step_us: int) -> np.ndarray:
         """``ebike_step_coef_compute`` for ``step_us``: the 22 reals after the step field."""
@@ -362,6 +364,19 @@ class CObserver:
                                         out.ctypes.data)
         return out
 
+    def process(self, chunk: object) -> dict[str, np.ndarray]:
+        """Run a chunk of SI samples (``SensorSamples`` or any ``SampleChunk``) through the C.
+
+        Chunks may be cut anywhere: the segment of the last sample is carried over, so a
+        reboot at a chunk boundary still restarts.  Returns the columns of
+        ``ebike_viz.estimators.base.Estimates`` plus the assist forces of ``ebike_outputs``.
+        """
+        rows = c_samples(chunk, self.kit.layout.real, prev_segment=self._last_segment)
+        segment = np.asarray(chunk.segment)
+        if segment.size:
+            self._last_segment = int(segment[-1])
+        return estimate_columns(self.run(rows))
+
     def step(self, sample: np.ndarray) -> np.ndarray:
         """One sample (a ``sample_dtype`` scalar or 1-row array) through ebike_observer_step."""
         s = np.ascontiguousarray(np.reshape(sample, 1))
@@ -372,11 +387,13 @@ class CObserver:
         return out[0]
 
 
-def c_samples(samples: object, real: type = np.float64) -> np.ndarray:
+def c_samples(samples: object, real: type = np.float64, *, prev_segment: int | None = None
+              ) -> np.ndarray:
     """``ebike_sample`` rows from SI samples (``firmware_bridge.samples.SensorSamples``).
 
     t_us is the firmware clock mod 2^32 (as the device has it); a new segment
-    (reboot) sets EBIKE_SAMPLE_NEW_SEGMENT; status bit 2 sets SPEED_STALE.
+    (reboot) sets EBIKE_SAMPLE_NEW_SEGMENT, also on the first row when it differs from
+    ``prev_segment`` (the last row of the previous chunk); status bit 2 sets SPEED_STALE.
     """
     time_ns = np.asarray(samples.time_ns, np.int64)
     if np.any(time_ns % 1000):
@@ -392,8 +409,28 @@ def c_samples(samples: object, real: type = np.float64) -> np.ndarray:
     flags = np.zeros(n, np.uint8)
     if n:
         flags[1:][segment[1:] != segment[:-1]] |= SAMPLE_NEW_SEGMENT
+        if prev_segment is not None and segment[0] != prev_segment:
+            flags[0] |= SAMPLE_NEW_SEGMENT
     status = getattr(samples, "status", None)
     if status is not None:
         flags[(np.asarray(status) & STATUS_SPEED_STALE) != 0] |= SAMPLE_SPEED_STALE
     rows["flags"] = flags
     return rows
+
+
+def estimate_columns(out: np.ndarray) -> dict[str, np.ndarray]:
+    """``ebike_outputs`` rows as the columns of ``ebike_viz.estimators.base.Estimates``
+    (``gravity_mps2`` … ``restart``) followed by the assist forces, float64 and bool."""
+    cols = {
+        "gravity_mps2": out["g_s"].astype(np.float64),
+        "a_lpf_mps2": out["a_lpf"].astype(np.float64),
+        "speed_mps": out["v"].astype(np.float64),
+        "roll_rad": out["roll_rad"].astype(np.float64),
+        "pitch_rad": out["pitch_rad"].astype(np.float64),
+        "yaw_rate_radps": out["yaw_rate_radps"].astype(np.float64),
+        "accel_mps2": out["accel_mps2"].astype(np.float64),
+        "restart": out["restart"].astype(bool),
+    }
+    for name in ("mass_N", "gravity_N", "friction_N", "demand_N", "motor_force_N"):
+        cols[name] = out[name].astype(np.float64)
+    return cols

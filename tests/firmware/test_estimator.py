@@ -301,3 +301,31 @@ def test_any_number_of_step_slots_gives_the_same_estimates(kit, tmp_path, slots)
     ref = ShadowObserver().process(samples)
     assert_same_as_python(other.observer().run(rows), ref)
     assert other.layout.observer_size == kit.layout.observer_size + (slots - 2) * 184
+
+
+def test_chunked_processing_equals_one_batch_even_across_a_reboot(kit):
+    """CObserver.process carries the segment over: cut anywhere, as ebike_viz's estimators."""
+    samples = load_ride("commute-faults.bin").samples
+    reboot = int(np.flatnonzero(np.diff(samples.segment))[0]) + 1
+    whole = kit.observer().process(samples)
+    rng = np.random.default_rng(7)
+    cuts = sorted({reboot, *rng.integers(1, len(samples), 20).tolist()})
+    obs = kit.observer()
+    parts = [obs.process(samples.select(slice(lo, hi)))
+             for lo, hi in zip([0, *cuts], [*cuts, len(samples)], strict=True)]
+    for name, column in whole.items():
+        assert np.concatenate([p[name] for p in parts]).tobytes() == column.tobytes(), name
+    assert whole["restart"][reboot]
+
+
+def test_a_reboot_exactly_at_a_chunk_boundary_restarts(kit):
+    s = load_ride("paper.mcap").samples.select(slice(2000, 4000))
+    segment = np.zeros(len(s), np.int32)
+    segment[1000:] = 1  # a reboot whose clock happens to run on: only the segment tells
+    s = dataclasses.replace(s, segment=segment)
+    obs = kit.observer()
+    first, second = obs.process(s.select(slice(0, 1000))), obs.process(s.select(slice(1000, None)))
+    assert second["restart"][0] and not first["restart"][1:].any()
+    ref = ShadowObserver().process(s)
+    np.testing.assert_allclose(np.concatenate([first["roll_rad"], second["roll_rad"]]),
+                               ref.roll_rad, rtol=0, atol=1e-9)
