@@ -258,68 +258,10 @@ void ebike_assist_command(const ebike_assist *a, ebike_real accel_mps2, ebike_re
 
 /* -- gain design (eq. 13-15, docs/observer.md section 3) ------------------------------------- */
 
-/* c = a x b for complex 3-vectors (bilinear: c.a = c.b = 0 without conjugation). */
-static void c_cross(const cplx a[3], const cplx b[3], cplx c[3])
-{
-    c[0] = c_sub(c_mul(a[1], b[2]), c_mul(a[2], b[1]));
-    c[1] = c_sub(c_mul(a[2], b[0]), c_mul(a[0], b[2]));
-    c[2] = c_sub(c_mul(a[0], b[1]), c_mul(a[1], b[0]));
-}
-
-static cplx c_dot3(const cplx a[3], const cplx b[3])
-{
-    return c_add(c_add(c_mul(a[0], b[0]), c_mul(a[1], b[1])), c_mul(a[2], b[2]));
-}
-
-/*
- * Right eigenvector v and the matching row vi of V^-1 (vi.v = 1) of the real
- * 3x3 matrix f for its simple eigenvalue mu: v is the cross product of two
- * rows of f - mu I, the left one of two columns (the largest of the three
- * pairs each time, for rank 2 and for accuracy).
- */
-static void eigvec3(const real f[9], cplx mu, cplx v[3], cplx vi[3])
-{
-    cplx rows[3][3], cols[3][3], cand[3];
-    real best;
-    int i, j, k;
-    for (i = 0; i < 3; i++) {
-        for (j = 0; j < 3; j++) {
-            cplx a = cx(f[3 * i + j], R(0.0));
-            if (i == j) {
-                a = c_sub(a, mu);
-            }
-            rows[i][j] = a;
-            cols[j][i] = a;
-        }
-    }
-    for (k = 0; k < 2; k++) {
-        cplx (*m)[3] = k == 0 ? rows : cols;
-        cplx *dst = k == 0 ? v : vi;
-        best = R(-1.0);
-        for (i = 0; i < 3; i++) {
-            real norm;
-            c_cross(m[i], m[(i + 1) % 3], cand);
-            norm = c_abs2(cand[0]) + c_abs2(cand[1]) + c_abs2(cand[2]);
-            if (norm > best) {
-                best = norm;
-                dst[0] = cand[0];
-                dst[1] = cand[1];
-                dst[2] = cand[2];
-            }
-        }
-    }
-    {
-        cplx s = c_dot3(vi, v);
-        for (i = 0; i < 3; i++) {
-            vi[i] = c_div(vi[i], s);
-        }
-    }
-}
-
 int ebike_observer_init(ebike_observer *obs, const ebike_config *cfg)
 {
-    real alpha, w, sigma, lb[6], f[9], gb[9];
-    cplx v[3], vi[3], a00, a01, a10, a11;
+    real alpha, w, sigma, lb[6], gb[9];
+    cplx mu, wpm, norm;
     int rc, i, j;
     real gap_us;
     if (obs == NULL) {
@@ -347,15 +289,6 @@ int ebike_observer_init(ebike_observer *obs, const ebike_config *cfg)
     lb[3] = -w * w;
     lb[4] = R(0.0);
     lb[5] = -w;
-    /* F = N + L_b R, N = [[0, 0, 0], [alpha, -alpha, 0], [1, 0, 0]], R = [[1, -1, 0], [0, 0, 1]] */
-    for (i = 0; i < 3; i++) {
-        f[3 * i + 0] = lb[2 * i];
-        f[3 * i + 1] = -lb[2 * i];
-        f[3 * i + 2] = lb[2 * i + 1];
-    }
-    f[3] += alpha;
-    f[4] -= alpha;
-    f[6] += R(1.0);
     /* z' = F z + G_b [w2 m1 - w1 m2, m3, v] */
     gb[0] = R(1.0);
     gb[1] = -lb[0];
@@ -367,17 +300,38 @@ int ebike_observer_init(ebike_observer *obs, const ebike_config *cfg)
     gb[7] = R(-1.0) - lb[4];
     gb[8] = -lb[5];
 
-    /* Eigenvalues by design: Butterworth radius w (F: order 3, L_a: order 2). */
+    /*
+     * The modal form in closed form. With this L_b, F = N + L_b R = [[0, 0, -w^2],
+     * [w, -w, -w^2], [1, 0, -w]] (alpha cancels, as it does in G_b), with eigenvalues
+     * -w and mu, mu* (mu^2 + w mu + w^2 = 0, the Butterworth pair):
+     *   mu_r = -w:  right (0, 1, 0), left (-1, 1, 0);
+     *   mu:         right (w + mu, w mu / (w + mu), 1), left (1, 0, mu) / (w + 2 mu).
+     * L_a's pair nu = sigma (-1 + j): right (1, j), left (1, -j) / 2.
+     * (docs/firmware.md; tests/firmware check the result against ebike_viz.observer.)
+     * Change L_b and these must change with it.
+     */
     obs->mu_r = -w;
-    obs->mu_c = cx(R(-0.5) * w, R(0.8660254037844386) * w);
+    mu = cx(R(-0.5) * w, R(0.8660254037844386) * w);
+    obs->mu_c = mu;
     obs->nu = cx(-sigma, sigma);
-
-    eigvec3(f, cx(obs->mu_r, R(0.0)), v, vi);
-    for (i = 0; i < 3; i++) {
-        obs->v_r[i] = v[i].re; /* real up to rounding: F and mu_r are real */
-        obs->vi_r[i] = vi[i].re;
-    }
-    eigvec3(f, obs->mu_c, obs->v_c, obs->vi_c); /* the conjugate mode is its conjugate */
+    obs->v_r[0] = R(0.0);
+    obs->v_r[1] = R(1.0);
+    obs->v_r[2] = R(0.0);
+    obs->vi_r[0] = R(-1.0);
+    obs->vi_r[1] = R(1.0);
+    obs->vi_r[2] = R(0.0);
+    wpm = c_add(cx(w, R(0.0)), mu);
+    obs->v_c[0] = wpm;
+    obs->v_c[1] = c_div(c_scale(mu, w), wpm);
+    obs->v_c[2] = cx(R(1.0), R(0.0));
+    norm = c_add(cx(w, R(0.0)), c_scale(mu, R(2.0)));
+    obs->vi_c[0] = c_div(cx(R(1.0), R(0.0)), norm);
+    obs->vi_c[1] = cx(R(0.0), R(0.0));
+    obs->vi_c[2] = c_div(mu, norm);
+    obs->wc[0] = cx(R(1.0), R(0.0));
+    obs->wc[1] = cx(R(0.0), R(1.0));
+    obs->wi[0] = cx(R(0.5), R(0.0));
+    obs->wi[1] = cx(R(0.0), R(-0.5));
     /* modal drives of the z block: beta = vi G_b w */
     for (j = 0; j < 3; j++) {
         real sr = R(0.0);
@@ -388,31 +342,6 @@ int ebike_observer_init(ebike_observer *obs, const ebike_config *cfg)
         }
         obs->br[j] = sr;
         obs->bc[j] = sc;
-    }
-
-    /* L_a - nu I = [[a00, a01], [a10, a11]]: right vector (-a01, a00), left (-a10, a00). */
-    a00 = cx(obs->la[0] - obs->nu.re, -obs->nu.im);
-    a01 = cx(obs->la[1], R(0.0));
-    a10 = cx(obs->la[2], R(0.0));
-    a11 = cx(obs->la[3] - obs->nu.re, -obs->nu.im);
-    if (c_abs2(a00) + c_abs2(a01) >= c_abs2(a10) + c_abs2(a11)) {
-        obs->wc[0] = c_scale(a01, R(-1.0));
-        obs->wc[1] = a00;
-    } else {
-        obs->wc[0] = c_scale(a11, R(-1.0));
-        obs->wc[1] = a10;
-    }
-    if (c_abs2(a00) + c_abs2(a10) >= c_abs2(a01) + c_abs2(a11)) {
-        obs->wi[0] = c_scale(a10, R(-1.0));
-        obs->wi[1] = a00;
-    } else {
-        obs->wi[0] = c_scale(a11, R(-1.0));
-        obs->wi[1] = a01;
-    }
-    {
-        cplx s = c_add(c_mul(obs->wi[0], obs->wc[0]), c_mul(obs->wi[1], obs->wc[1]));
-        obs->wi[0] = c_div(obs->wi[0], s);
-        obs->wi[1] = c_div(obs->wi[1], s);
     }
 
     /* ebike_viz.observer restarts when a step is longer than max_gap_s: n us with
