@@ -403,8 +403,7 @@ def c_samples(samples: object, real: type = np.float64, *, prev_segment: int | N
     rows["t_us"] = (time_ns // 1000) % (1 << 32)
     rows["accel_mps2"] = samples.accel_mps2
     rows["gyro_radps"] = samples.gyro_radps
-    speed = getattr(samples, "speed_mps", None)
-    rows["speed_mps"] = speed if speed is not None else samples.wheel_speed_mps
+    rows["speed_mps"] = samples.wheel_speed_mps
     segment = np.asarray(samples.segment)
     flags = np.zeros(n, np.uint8)
     if n:

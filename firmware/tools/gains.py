@@ -22,7 +22,7 @@ import argparse
 import numpy as np
 from scipy.linalg import expm
 
-from ebike_viz.observer import design_gains
+from ebike_viz.estimators.paper import design_gains
 
 
 def discretise(gains: object, h: float) -> dict[str, np.ndarray]:

@@ -5,7 +5,7 @@
 ``input.csv``: one minute (30 s to 90 s: both right turns and the start of the
 6 % hill) of ``recordings/paper.mcap``'s SENSOR frames, field by field as on
 the wire (t_us is the firmware's u32 clock).  ``expected.csv``: what the Python
-observer (``ebike_viz.observer.ShadowObserver``, default configuration, the
+observer (``the paper estimator (ebike_viz.estimators.paper)``, default configuration, the
 first row starting it) gives for every 10th of those samples and every restart,
 ``index`` being the row of input.csv.  ``check.c`` replays input.csv through
 the C kit and compares.  tests/firmware/test_vectors.py checks that the files
@@ -19,8 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ebike_viz.observer import ShadowObserver
-from firmware_bridge.framing import FrameDecoder
+from ebike_viz.assist import assist_for
+from ebike_viz.config import Config
+from ebike_viz.estimators.paper import PaperObserver
+from firmware_bridge.decoders.ebike_v1 import FrameDecoder
 from firmware_bridge.recording import open_source
 from firmware_bridge.samples import Mount, sensor_to_si
 
@@ -51,7 +53,8 @@ def write_vectors(out_dir: Path = OUT_DIR, path: Path = RECORDING) -> tuple[Path
     records, time_us = window_records(path)
     n = records.shape[0]
     samples = sensor_to_si(records, time_us, np.zeros(n, np.int32), mount=Mount.parse("+x,+y,+z"))
-    est = ShadowObserver().process(samples)
+    est = PaperObserver().process(samples)
+    force = assist_for(est, samples.wheel_speed_mps, Config()).motor_force_N
     out_dir.mkdir(parents=True, exist_ok=True)
     inputs = out_dir / "input.csv"
     with inputs.open("w", encoding="ascii", newline="\n") as f:
@@ -66,7 +69,7 @@ def write_vectors(out_dir: Path = OUT_DIR, path: Path = RECORDING) -> tuple[Path
         f.write(",".join(EXPECTED_COLUMNS) + "\n")
         for k in rows.tolist():
             values = (*est.state[k], est.roll_rad[k], est.pitch_rad[k], est.yaw_rate_radps[k],
-                      est.accel_mps2[k], est.motor_force_N[k])
+                      est.accel_mps2[k], force[k])
             f.write(f"{k},{int(records['t_us'][k])},{int(est.restart[k])},"
                     + ",".join(f"{v:.12g}" for v in values) + "\n")
     return inputs, expected

@@ -9,18 +9,18 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
+from typing import Any
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ebike_viz.observer import Estimates, ShadowObserver
 from firmware.ckit import CKit, find_compiler
-from firmware_bridge.framing import FrameDecoder
+from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder, FrameDecoder
 from firmware_bridge.recording import open_source
 from firmware_bridge.samples import SensorSamples
-from firmware_bridge.stream import TelemetryStream
+from tests.firmware.reference import paper_reference
 
 ROOT = Path(__file__).resolve().parents[2]
 RECORDINGS = ("paper.mcap", "paper-noassist.mcap", "commute-faults.bin")
@@ -55,18 +55,18 @@ def kit(build_kit: Callable[[str], CKit]) -> CKit:
 class Ride:
     name: str
     samples: SensorSamples
-    reference: Estimates  # ebike_viz.observer.ShadowObserver on the same samples
+    reference: Any  # the paper observer and its assist on the same samples (reference.py)
 
 
 @functools.cache
 def load_ride(name: str) -> Ride:
     """A shipped recording decoded by the bridge, with the Python observer's estimates (cached)."""
-    stream = TelemetryStream()
+    stream = EbikeV1Decoder()
     parts = [stream.feed(c.data, c.host_mono_ns).samples
              for c in open_source(ROOT / "recordings" / name).chunks()]
     stream.flush()
     samples = SensorSamples.concat(parts)
-    return Ride(name, samples, ShadowObserver().process(samples))
+    return Ride(name, samples, paper_reference(samples))
 
 
 def sensor_records(name: str) -> tuple[np.ndarray, np.ndarray]:

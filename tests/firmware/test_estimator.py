@@ -1,4 +1,4 @@
-"""firmware/ebike_estimator.c against ebike_viz.observer and ebike_viz.assist.
+"""firmware/ebike_estimator.c against ebike_viz.estimators.paper and ebike_viz.assist.
 
 The bounds of issue 13: on every shipped recording the C observer agrees with
 the Python one to 0.01° RMS in roll and pitch and 0.05 N RMS in the assist
@@ -17,7 +17,6 @@ from hypothesis import strategies as st
 
 from ebike_viz.assist import assist_command
 from ebike_viz.config import Config
-from ebike_viz.observer import ShadowObserver
 from firmware.ckit import (
     SAMPLE_NEW_SEGMENT,
     SAMPLE_SPEED_STALE,
@@ -27,10 +26,11 @@ from firmware.ckit import (
     c_samples,
     compile_shared,
 )
-from firmware_bridge.framing import FrameDecoder
+from firmware_bridge.decoders.ebike_v1 import FrameDecoder
 from firmware_bridge.recording import open_source
 from firmware_bridge.samples import Mount, sensor_to_si
 from tests.firmware.conftest import RECORDINGS, ROOT, load_ride, sensor_records
+from tests.firmware.reference import paper_reference
 
 ANGLE_BOUND_DEG = 0.01
 FORCE_BOUND_N = 0.05
@@ -60,7 +60,7 @@ def run_c(kit: CKit, samples, config: Config | None = None, **kw) -> np.ndarray:
 
 
 def columns(out: np.ndarray) -> dict[str, np.ndarray]:
-    """The C outputs under the names of ebike_viz.observer.Estimates."""
+    """The C outputs under the names of ebike_viz.estimators.paper.Estimates."""
     return {
         "state": np.column_stack([out["g_s"], out["a_lpf"], out["v"]]),
         "roll_rad": out["roll_rad"], "pitch_rad": out["pitch_rad"],
@@ -118,7 +118,7 @@ def jittered(samples, rng: np.random.Generator, jitter_us: int):
 def test_varying_steps_recompute_and_agree(kit):
     ride = load_ride("paper.mcap")
     samples = jittered(ride.samples.select(slice(0, 4000)), np.random.default_rng(13), 300)
-    ref = ShadowObserver().process(samples)
+    ref = paper_reference(samples)
     obs = kit.observer()
     out = obs.run(c_samples(samples, kit.layout.real))
     assert_same_as_python(out, ref)
@@ -134,7 +134,7 @@ def test_other_nominal_rates_and_gains_agree(kit):
         config = Config(observer=dataclasses.replace(Config().observer, alpha_rad_s=2.5,
                                                      pole_radius_rad_s=1.7))
         out = run_c(kit, samples, config, nominal_step_us=step_us)
-        assert_same_as_python(out, ShadowObserver(config).process(samples))
+        assert_same_as_python(out, paper_reference(samples, config))
 
 
 def test_gaps_backwards_time_reboots_and_the_clock_wrap(kit):
@@ -149,7 +149,7 @@ def test_gaps_backwards_time_reboots_and_the_clock_wrap(kit):
     # start 20 s before the u32 microsecond clock wraps: the C sees t_us mod 2^32 only
     t += ((1 << 32) - 20_000_000) * 1000 - t[0]
     s = dataclasses.replace(s, time_ns=t, segment=segment)
-    ref = ShadowObserver().process(s)
+    ref = paper_reference(s)
     assert np.flatnonzero(ref.restart).tolist() == [0, 1500, 2000, 2500]
     rows = c_samples(s, kit.layout.real)
     assert rows["t_us"][0] > rows["t_us"][-1]  # wrapped
@@ -233,7 +233,7 @@ def test_counts_to_si_as_the_bridge(kit, mount):
         assert row["t_us"] == r["t_us"]
         assert row["accel_mps2"].tolist() == ref.accel_mps2[k].tolist()
         assert row["gyro_radps"].tolist() == ref.gyro_radps[k].tolist()
-        assert row["speed_mps"] == ref.speed_mps[k]
+        assert row["speed_mps"] == ref.wheel_speed_mps[k]
         assert bool(row["flags"] & SAMPLE_SPEED_STALE) == bool(r["status"] & 0x04)
     reserved = CSensor((0, 0, 0), (0, 0, 0), 0, 0, 0, 3 << 2, 0)
     assert kit.wire_sample(reserved, 0) is None
@@ -298,7 +298,7 @@ def test_any_number_of_step_slots_gives_the_same_estimates(kit, tmp_path, slots)
     samples = jittered(load_ride("paper.mcap").samples.select(slice(1000, 3000)),
                        np.random.default_rng(slots), 200)
     rows = c_samples(samples, np.float64)
-    ref = ShadowObserver().process(samples)
+    ref = paper_reference(samples)
     assert_same_as_python(other.observer().run(rows), ref)
     assert other.layout.observer_size == kit.layout.observer_size + (slots - 2) * 184
 
@@ -326,6 +326,6 @@ def test_a_reboot_exactly_at_a_chunk_boundary_restarts(kit):
     obs = kit.observer()
     first, second = obs.process(s.select(slice(0, 1000))), obs.process(s.select(slice(1000, None)))
     assert second["restart"][0] and not first["restart"][1:].any()
-    ref = ShadowObserver().process(s)
+    ref = paper_reference(s)
     np.testing.assert_allclose(np.concatenate([first["roll_rad"], second["roll_rad"]]),
                                ref.roll_rad, rtol=0, atol=1e-9)

@@ -12,12 +12,11 @@ import subprocess
 
 import numpy as np
 
-from ebike_viz.observer import ShadowObserver
 from firmware.ckit import FIRMWARE_DIR, compile_program
 from firmware_bridge import messages as msgs
-from firmware_bridge.framing import FrameDecoder
+from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder, FrameDecoder
 from firmware_bridge.samples import EstimateSamples, SensorSamples
-from firmware_bridge.stream import TelemetryStream
+from tests.firmware.reference import paper_reference
 
 SAMPLES = 4000  # 20 s at the example's 200 Hz
 
@@ -36,7 +35,7 @@ def test_the_example_main_loop_speaks_the_protocol(build_kit, tmp_path):
     assert hello.ordinal == 0 and isinstance(hello.message, msgs.Hello)
     assert (hello.message.seq, hello.message.boot_id) == (0, 0x5EED0001)
 
-    stream = TelemetryStream()
+    stream = EbikeV1Decoder()
     telemetry = stream.feed(wire)
     assert stream.flush() == 0
     c = stream.counters
@@ -46,8 +45,8 @@ def test_the_example_main_loop_speaks_the_protocol(build_kit, tmp_path):
     assert stream.device.sample_rate_hz == 200 and stream.device.sends_estimate
 
     samples: SensorSamples = telemetry.samples
-    shadow = ShadowObserver().process(samples)
-    assert samples.speed_mps.max() > 5.0  # the stub rides off after a second
+    shadow = paper_reference(samples)
+    assert samples.wheel_speed_mps.max() > 5.0  # the stub rides off after a second
     # the command computed from this very sample: the wire's 0.1 N rounding and float32
     fw = samples.fw_motor_force_N
     assert np.abs(fw - shadow.motor_force_N).max() <= 0.05 + 0.01
