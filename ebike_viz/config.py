@@ -133,28 +133,82 @@ OVERRIDE_FLAGS = {
 }
 
 
+#: A config file larger than this is not a config file (and is not read into memory).
+MAX_CONFIG_BYTES = 1 << 20
+_BOM = b"\xef\xbb\xbf"
+
+
+def read_toml(path: str | Path, *, what: str = "config file",
+              error: type[ValueError] = ConfigError) -> dict[str, Any]:
+    """Parse the TOML file ``path`` into tables; any problem is one ``error`` line naming it.
+
+    A UTF-8 byte-order mark (as some Windows editors write) is accepted.  Invalid UTF-8,
+    nesting too deep for the parser, integers beyond Python's digit limit and files over
+    :data:`MAX_CONFIG_BYTES` are refused like a syntax error.
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
+    except FileNotFoundError:
+        raise error(f"{what} {path} does not exist") from None
+    except IsADirectoryError:
+        raise error(f"{what} {path} is a folder, not a TOML file") from None
+    except OSError as exc:
+        raise error(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise error(f"{what} {path} is larger than {MAX_CONFIG_BYTES >> 20} MB: "
+                    "not a configuration file")
+    if raw.startswith(_BOM):
+        raw = raw[len(_BOM):]
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise error(f"{what} {path} is not valid UTF-8 (byte {exc.start + 1}, line {line}): "
+                    "save it as UTF-8 text") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{what} {path} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise error(f"{what} {path} nests arrays or tables too deeply to be a "
+                    "configuration") from None
+    except ValueError as exc:  # e.g. an integer with more digits than Python converts
+        raise error(f"{what} {path} is not valid TOML: {exc}") from None
+
+
 def load_config(
-    path: str | Path | None = None, overrides: dict[str, dict[str, Any]] | None = None
+    path: str | Path | None = None,
+    overrides: dict[str, dict[str, Any]] | None = None,
+    *,
+    override_names: dict[str, str] | None = None,
 ) -> Config:
-    """Defaults, then the TOML file, then ``overrides`` (``{section: {key: value}}``)."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"config file {path} does not exist") from None
-        except OSError as exc:
-            raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    """Defaults, then the TOML file, then ``overrides`` (``{section: {key: value}}``).
+
+    ``override_names`` maps ``section.key`` to the option that set it (``--mass``), so
+    a refused value names what the user typed.
+    """
+    data: dict[str, Any] = read_toml(path) if path is not None else {}
+    names = {}
     for section, values in (overrides or {}).items():
-        data.setdefault(section, {}).update(values)
-    return config_from_dict(data)
+        table = data.setdefault(section, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"[{section}] must be a table of keys")
+        table.update(values)
+        for key in values:
+            dotted = f"{section}.{key}"
+            flag = (override_names or {}).get(dotted)
+            if flag:
+                names[dotted] = f"{flag} ({dotted})"
+    return config_from_dict(data, names=names)
 
 
-def config_from_dict(data: dict[str, Any]) -> Config:
-    """Build and validate a :class:`Config` from nested dicts (TOML tables)."""
+def config_from_dict(data: dict[str, Any], *, names: dict[str, str] | None = None) -> Config:
+    """Build and validate a :class:`Config` from nested dicts (TOML tables).
+
+    ``names``: how to call a key in messages (``--mass (bike.total_mass_kg)``).
+    """
     sections = {f.name: f.type for f in dataclasses.fields(Config)}
     kwargs: dict[str, Any] = {}
     defaults = Config()
@@ -163,15 +217,15 @@ def config_from_dict(data: dict[str, Any]) -> Config:
             raise ConfigError(
                 f"unknown config section [{name}]; known: {', '.join(f'[{s}]' for s in sections)}"
             )
-        kwargs[name] = typed_table(type(getattr(defaults, name)), table, name)
+        kwargs[name] = typed_table(type(getattr(defaults, name)), table, name, names=names)
     config = dataclasses.replace(defaults, **kwargs)
-    validate(config)
+    validate(config, names=names)
     return config
 
 
 def typed_table(
     cls: type, table: Any, section: str, *, error: type[ValueError] = ConfigError,
-    source: str = "",
+    source: str = "", names: dict[str, str] | None = None,
 ) -> Any:
     """Build the dataclass ``cls`` from a TOML table, checking every key against its default.
 
@@ -186,20 +240,20 @@ def typed_table(
     defaults = cls()
     values: dict[str, Any] = {}
     for key, value in table.items():
-        where = f"{prefix}{section}.{key}"
+        where = f"{prefix}{(names or {}).get(f'{section}.{key}', f'{section}.{key}')}"
         if key not in known:
             raise error(f"{prefix}unknown key {section}.{key}; known keys in [{section}]: "
                         f"{', '.join(sorted(known))}")
         default = getattr(defaults, key)
         if isinstance(default, bool):
             if not isinstance(value, bool):
-                raise error(f"{where} must be true or false, not {value!r}")
+                raise error(f"{where} must be true or false, not {_short(value)}")
         elif isinstance(default, str):
             if not isinstance(value, str):
-                raise error(f"{where} must be a string, not {value!r}")
+                raise error(f"{where} must be a string, not {_short(value)}")
         elif isinstance(default, int):
             if isinstance(value, bool) or not isinstance(value, int):
-                raise error(f"{where} must be an integer, not {value!r}")
+                raise error(f"{where} must be an integer, not {_short(value)}")
         elif isinstance(default, tuple):
             if not isinstance(value, list) or len(value) != len(default):
                 raise error(f"{where} must be a list of {len(default)} numbers")
@@ -211,54 +265,103 @@ def typed_table(
 
 
 def _finite(value: Any, where: str, error: type[ValueError]) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise error(f"{where} must be a number, not {_short(value)}")
+    try:
+        number = float(value)  # an integer of 400 digits does not fit a float
+    except OverflowError:
+        raise error(f"{where} must be a finite number, not an integer of "
+                    f"{len(str(abs(value)))} digits") from None
+    if not math.isfinite(number):
         raise error(f"{where} must be a finite number, not {value!r}")
-    return float(value)
+    return number
 
 
-def validate(config: Config) -> None:
-    """Reject physically impossible or unstable settings, naming the key."""
-    b, a, o = config.bike, config.assist, config.observer
-    if b.total_mass_kg <= 0:
-        raise ConfigError(f"bike.total_mass_kg must be positive, got {b.total_mass_kg:g}")
-    if b.bike_mass_kg <= 0:
-        raise ConfigError(f"bike.bike_mass_kg must be positive, got {b.bike_mass_kg:g}")
+def _short(value: Any, limit: int = 40) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a 3000-deep list is not a message)."""
+    try:
+        text = repr(value)
+    except (RecursionError, ValueError):
+        text = f"a {type(value).__name__}"
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+#: Physically sensible range of every number in the configuration, (low, high) inclusive,
+#: with its unit for messages.  Documented in the README's Configuration section.
+BOUNDS: dict[str, tuple[float, float, str]] = {
+    "bike.total_mass_kg": (20.0, 400.0, "kg"),  # a child on a light bike to a loaded cargo bike
+    "bike.bike_mass_kg": (5.0, 200.0, "kg"),
+    "bike.sensor_to_rear_axle_m": (0.0, 3.0, "m"),  # a long-tail cargo bike is under 3 m
+    "assist.assist_ratio": (0.0, 1.0, ""),  # and below bike_mass_kg / total_mass_kg
+    "assist.rolling_coeff": (0.0, 0.1, ""),  # 0.002 racing tyre to 0.05 sand
+    "assist.compensation_mass_fraction": (0.0, 1.0, ""),
+    "assist.max_force_N": (1.0, 2000.0, "N"),
+    "assist.min_speed_mps": (0.0, 15.0, "m/s"),
+    "observer.alpha_rad_s": (0.01, 100.0, "rad/s"),
+    "observer.pole_radius_rad_s": (0.01, 100.0, "rad/s"),
+    "observer.max_gap_s": (0.01, 10.0, "s"),
+    "improved.bias_time_constant_s": (0.01, 600.0, "s"),
+    "improved.still_gyro_spread_radps": (1e-4, 1.0, "rad/s"),
+    "improved.still_block_s": (0.01, 60.0, "s"),
+    "improved.bias_min_weight": (0.0, 1.0, ""),
+    "improved.level_calibration_s": (0.0, 600.0, "s"),
+    "improved.roll_pitch_pole_radius_rad_s": (0.01, 100.0, "rad/s"),
+    "improved.speed_pole_radius_rad_s": (0.01, 100.0, "rad/s"),
+    "improved.rejection_time_constant_s": (0.01, 600.0, "s"),
+    "improved.rejection_scale_mps2": (0.01, 100.0, "m/s²"),
+    "improved.stale_speed_window_s": (0.0, 600.0, "s"),
+    "improved.stale_speed_clip_mps": (0.0, 20.0, "m/s"),
+    "improved.startup_fast_s": (0.0, 600.0, "s"),
+    "improved.startup_blend_s": (0.0, 600.0, "s"),
+    "improved.yaw_lowpass_hz": (0.01, 100.0, "Hz"),
+    "improved.accel_process_noise": (1e-6, 1e6, ""),
+    "improved.accel_meas_var": (1e-6, 1e6, ""),
+    "improved.speed_meas_var": (1e-9, 1e3, ""),
+}
+#: A number with no entry in :data:`BOUNDS` (a key added later) must still lie in this range.
+FALLBACK_BOUNDS = (-1e6, 1e6, "")
+
+
+def check_bounds(config: Config, *, names: dict[str, str] | None = None) -> None:
+    """Every number of ``config`` within :data:`BOUNDS` (else :data:`FALLBACK_BOUNDS`)."""
+    for section in dataclasses.fields(config):
+        table = getattr(config, section.name)
+        for f in dataclasses.fields(table):
+            value = getattr(table, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                continue
+            key = f"{section.name}.{f.name}"
+            low, high, unit = BOUNDS.get(key, FALLBACK_BOUNDS)
+            if not low <= value <= high:
+                unit = f" {unit}" if unit else ""
+                raise ConfigError(f"{(names or {}).get(key, key)} must be between {low:g} and "
+                                  f"{high:g}{unit}, got {value:g}")
+
+
+def validate(config: Config, *, names: dict[str, str] | None = None) -> None:
+    """Reject physically impossible or unstable settings, naming the key.
+
+    First each number against its sensible range (:data:`BOUNDS`), so a mass of
+    1e308 is blamed on the mass, not on the ratio computed from it; then the
+    relations between keys.
+    """
+    check_bounds(config, names=names)
+    name = (names or {}).get
+    b, a = config.bike, config.assist
     if b.bike_mass_kg >= b.total_mass_kg:
         raise ConfigError(
-            f"bike.bike_mass_kg ({b.bike_mass_kg:g}) must be less than bike.total_mass_kg "
-            f"({b.total_mass_kg:g}), which is bike plus rider"
-        )
-    if not 0 <= b.sensor_to_rear_axle_m <= 3:
-        raise ConfigError(
-            f"bike.sensor_to_rear_axle_m must be between 0 and 3 m, got {b.sensor_to_rear_axle_m:g}"
+            f"{name('bike.bike_mass_kg', 'bike.bike_mass_kg')} ({b.bike_mass_kg:g}) must be less "
+            f"than {name('bike.total_mass_kg', 'bike.total_mass_kg')} ({b.total_mass_kg:g}), "
+            "which is bike plus rider"
         )
     limit = b.bike_mass_kg / b.total_mass_kg
     if not 0 <= a.assist_ratio < limit:
         raise ConfigError(
-            f"assist.assist_ratio = {a.assist_ratio:g} must be at least 0 and below "
-            f"bike_mass_kg / total_mass_kg = {limit:.3f}: a larger mass compensation makes the "
-            "rider-bike coupling unstable (paper appendix)"
+            f"{name('assist.assist_ratio', 'assist.assist_ratio')} = {a.assist_ratio:g} must be "
+            f"at least 0 and below bike_mass_kg / total_mass_kg = {limit:.3f}: a larger mass "
+            "compensation makes the rider-bike coupling unstable (paper appendix)"
         )
-    if not 0 <= a.rolling_coeff < 1:
-        raise ConfigError(f"assist.rolling_coeff must be in [0, 1), got {a.rolling_coeff:g}")
-    if not 0 <= a.compensation_mass_fraction <= 1:
-        raise ConfigError(
-            "assist.compensation_mass_fraction must be in [0, 1], "
-            f"got {a.compensation_mass_fraction:g}"
-        )
-    if a.max_force_N <= 0:
-        raise ConfigError(f"assist.max_force_N must be positive, got {a.max_force_N:g}")
-    if a.min_speed_mps < 0:
-        raise ConfigError(f"assist.min_speed_mps must not be negative, got {a.min_speed_mps:g}")
-    if not 0 < o.alpha_rad_s <= 100:
-        raise ConfigError(f"observer.alpha_rad_s must be in (0, 100], got {o.alpha_rad_s:g}")
-    if not 0 < o.pole_radius_rad_s <= 100:
-        raise ConfigError(
-            f"observer.pole_radius_rad_s must be in (0, 100], got {o.pole_radius_rad_s:g}"
-        )
-    if not 0 < o.max_gap_s <= 10:
-        raise ConfigError(f"observer.max_gap_s must be in (0, 10] s, got {o.max_gap_s:g}")
     try:
         Mount.parse(config.imu.mount)
     except MountError as exc:
-        raise ConfigError(f"imu.mount: {exc}") from None
+        raise ConfigError(f"{name('imu.mount', 'imu.mount')}: {exc}") from None
