@@ -18,12 +18,13 @@ import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from ebike_viz.config import OVERRIDE_FLAGS, Config, load_config
 from ebike_viz.errors import EbikeVizError, UsageError
 from firmware_bridge.chunks import DEFAULT_BAUDRATE
 from firmware_bridge.errors import BridgeError
+from firmware_bridge.text import printable
 
 log = logging.getLogger("ebike_viz")
 
@@ -35,8 +36,17 @@ DEFAULT_VIEWER_PORT = 9876  # = ebike_viz.sinks.base.DEFAULT_VIEWER_PORT (not im
 MIN_SPEED, MAX_SPEED = 1e-3, 1e4
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a mistake is one line on stderr (and exit 2), not the usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"ebike-viz: error: {self.prog}: {printable(message)} "
+                         f"(see `{self.prog} --help`)\n")
+        sys.exit(EXIT_BAD_INPUT)
+
+
 def _config_options() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(add_help=False)
+    p = _Parser(add_help=False)
     g = p.add_argument_group("configuration (every command)")
     g.add_argument("--config", metavar="FILE.toml", help="load the configuration from this TOML file")
     g.add_argument("--mount", metavar="AXES",
@@ -73,7 +83,7 @@ def _viewer_options(p: argparse.ArgumentParser, *, live: bool) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     common = _config_options()
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ebike-viz",
         description="Telemetry, shadow-mode sensor fusion (Huang, Dai, Yeh) and Rerun views for "
                     "torque-sensorless power-assist e-bikes.",
@@ -87,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "(MCAP) unless --no-record. Ctrl-C ends it with a summary.",
     )
     src = live.add_mutually_exclusive_group(required=True)
-    src.add_argument("--port", metavar="PORT",
+    src.add_argument("--port", metavar="PORT", type=_port_spec,
                      help="serial port (/dev/ttyUSB0, COM3), URL (socket://host:port, "
                           "rfc2217://, loop://) or 'auto' for the single likely bike")
     src.add_argument("--simulate", metavar="SCENARIO",
@@ -244,13 +254,37 @@ def _tcp_port(text: str) -> int:
     return value
 
 
+#: pyserial URL schemes whose address is host:port.
+_HOST_PORT_SCHEMES = ("socket", "rfc2217")
+
+
+def _port_spec(text: str) -> str:
+    """--port: a device, or a URL whose host and port are there and in range."""
+    scheme, sep, rest = text.partition("://")
+    if not sep or scheme.lower() not in _HOST_PORT_SCHEMES:
+        return text  # a device path, COM3, auto, loop://: opening it says what is wrong
+    example = f"{scheme}://127.0.0.1:5000"
+    address = rest.split("?", 1)[0].split("/", 1)[0]
+    host, colon, number = address.rpartition(":")
+    if not colon or not number:
+        raise argparse.ArgumentTypeError(f"{text!r} names no port; write it like {example}")
+    if not host or host in ("[]",):
+        raise argparse.ArgumentTypeError(f"{text!r} names no host; write it like {example}")
+    if not number.isdigit() or not 1 <= int(number) <= 65535:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: the port must be a number from 1 to 65535, not {number!r}")
+    return text
+
+
 def config_from_args(args: argparse.Namespace) -> Config:
     overrides: dict[str, dict[str, Any]] = {}
+    names: dict[str, str] = {}
     for flag, (section, key) in OVERRIDE_FLAGS.items():
         value = getattr(args, flag, None)
         if value is not None:
             overrides.setdefault(section, {})[key] = value
-    return load_config(args.config, overrides)
+            names[f"{section}.{key}"] = "--" + flag.replace("_", "-")
+    return load_config(args.config, overrides, override_names=names)
 
 
 def _outputs(args: argparse.Namespace) -> list[tuple[str, str]]:
@@ -284,8 +318,6 @@ def _estimators(args: argparse.Namespace) -> list[str]:
 
 
 def _say(text: str) -> None:
-    from firmware_bridge.text import printable
-
     print(f"ebike-viz: {printable(text)}", file=sys.stderr, flush=True)
 
 
