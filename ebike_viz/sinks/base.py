@@ -70,6 +70,12 @@ class Sink(ABC):
         return []
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)  # the only portable way to read it is to set it
+    os.umask(mask)
+    return mask
+
+
 class PendingFile:
     """A file written under a temporary name beside ``path`` and renamed into place at the end.
 
@@ -99,6 +105,13 @@ class PendingFile:
         if self.done:
             return
         try:
+            # mkstemp makes the file 0600; the output gets the mode a plain open() would
+            # give it (or keeps the mode of the file it replaces)
+            try:
+                mode = self.path.stat().st_mode & 0o7777
+            except OSError:
+                mode = 0o666 & ~_umask()
+            os.chmod(self.temp, mode)
             os.replace(self.temp, self.path)
         except OSError as exc:
             self.discard()
