@@ -8,15 +8,17 @@ exit code and signal handling are the CLI's.  Outputs are named
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ebike_viz.config import Config
-from ebike_viz.errors import UsageError
+from ebike_viz.errors import OutputError, UsageError
 from ebike_viz.estimators.base import DEFAULT_ESTIMATORS, make_estimators
 from ebike_viz.pipeline import Summary, run_pipeline
 from ebike_viz.progress import Progress
@@ -115,6 +117,9 @@ def run_live(
     check_outputs(outputs)
     make_estimators(list(estimators), config)
     make_decoder(protocol)  # an unknown protocol fails before the port opens
+    folder = (record_dir or default_record_dir()) if record else None
+    if folder is not None:
+        check_record_folder(folder)  # before the simulator or the port starts
     sim = None
     source = None
     sinks: list[Sink] = []
@@ -126,7 +131,8 @@ def run_live(
             say(f"simulator streaming scenario {simulate!r} on {port}")
         if port is None:
             raise UsageError("give --port PORT (or --simulate SCENARIO)")
-        folder = (record_dir or default_record_dir()) if record else None
+        if stop.is_set():  # Ctrl-C during start-up: no port opened, no empty ride file
+            return _stopped_before_start(port)
         source = LiveSource(port, baud=baud, record_dir=folder, config=config, protocol=protocol,
                             extra_metadata={"simulated_scenario": simulate} if simulate else None)
         sinks = _open(outputs, SinkOptions(live=True, say=say, estimators=tuple(estimators),
@@ -159,17 +165,62 @@ def run_live(
         for sink in sinks:
             sink.abort()
         if source is not None:
-            source.close(discard_if_empty=True)
+            with contextlib.suppress(OSError):  # the error on its way out says more
+                source.close(discard_if_empty=True)
         raise
     finally:
         if sim is not None:
             sim.stop()
-    source.close(discard_if_empty=True)
-    if source.recording_error:
+    closing_error = None
+    try:
+        source.close(discard_if_empty=True)
+    except OSError as exc:  # the disk filled: the footer could not be written
+        closing_error = exc.strerror or str(exc)
+    if source.recording_error or closing_error:
         summary.failed_outputs.append(f"recording {source.recording_path}")
+        if closing_error and not source.recording_error:
+            summary.notes.append(f"recording {source.recording_path} could not be finished: "
+                                 f"{closing_error}; what was written before is readable")
     if source.discarded:
         summary.recording = None
         summary.notes.append("nothing was received, so no recording was kept")
+    return summary
+
+
+def check_record_folder(folder: Path) -> None:
+    """Create the recording folder and make sure a file can be written in it (one line if not).
+
+    Checked before anything starts, so a bad ``--record DIR`` costs no simulator start, no
+    opened port and no empty ride file.
+    """
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise OutputError(f"the recording folder {folder} is a file: pass --record DIR "
+                          "(a folder) or --no-record") from None
+    except OSError as exc:
+        raise OutputError(f"cannot create the recording folder {folder}: "
+                          f"{exc.strerror or exc}; pass --record DIR or --no-record") from None
+    probe = None
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".ebike-viz-probe-", dir=folder)
+        try:
+            os.write(fd, b"\0")  # a full disk (or a file size limit) fails here, not at open
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        raise OutputError(f"cannot write in the recording folder {folder}: "
+                          f"{exc.strerror or exc}; pass --record DIR or --no-record") from None
+    finally:
+        if probe is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(probe)
+
+
+def _stopped_before_start(port: str) -> Summary:
+    summary = Summary(f"port {port}", stopped_by_user=True)
+    summary.notes.append("stopped before the session started: nothing was read or recorded")
     return summary
 
 

@@ -18,13 +18,15 @@ import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
-from ebike_viz.config import OVERRIDE_FLAGS, Config, load_config
 from ebike_viz.errors import EbikeVizError, UsageError
 from firmware_bridge.chunks import DEFAULT_BAUDRATE
 from firmware_bridge.errors import BridgeError
 from firmware_bridge.text import printable
+
+if TYPE_CHECKING:  # numpy and the rest load after the Ctrl-C handler is in place (main)
+    from ebike_viz.config import Config
 
 log = logging.getLogger("ebike_viz")
 
@@ -277,6 +279,8 @@ def _port_spec(text: str) -> str:
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
+    from ebike_viz.config import OVERRIDE_FLAGS, load_config
+
     overrides: dict[str, dict[str, Any]] = {}
     names: dict[str, str] = {}
     for flag, (section, key) in OVERRIDE_FLAGS.items():
@@ -406,11 +410,16 @@ _STOPPABLE = {"live", "replay"}
 
 def main(argv: Sequence[str] | None = None) -> int:
     stop = threading.Event()
-    previous = None
+    # First thing, before numpy and the rest are imported: a Ctrl-C during start-up
+    # ends the session cleanly instead of a traceback from the middle of an import.
+    previous = install_stop_handler(stop)
     try:
         args = build_parser().parse_args(argv)
-        if args.command in _STOPPABLE:  # before anything opens: Ctrl-C in start-up ends cleanly
-            previous = install_stop_handler(stop)
+        if args.command not in _STOPPABLE and previous is not None:
+            restore_handlers(previous)  # these end on KeyboardInterrupt, below
+            previous = None
+            if stop.is_set():
+                raise KeyboardInterrupt
         logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                             format="ebike-viz: %(levelname)s %(name)s: %(message)s")
         config = config_from_args(args)
