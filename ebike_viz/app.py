@@ -120,6 +120,10 @@ def run_live(
     folder = (record_dir or default_record_dir()) if record else None
     if folder is not None:
         check_record_folder(folder)  # before the simulator or the port starts
+    if simulate is not None:
+        from ebike_viz.sim.command import check_scenario
+
+        check_scenario(simulate)
     sim = None
     source = None
     sinks: list[Sink] = []

@@ -432,6 +432,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:  # `ebike-viz inspect x | head`
         return EXIT_OK
+    except SystemExit as exc:  # argparse: --help (0) or a mistake, already said in one line
+        return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
     finally:
         if previous is not None:
             restore_handlers(previous)

@@ -172,8 +172,8 @@ def read_toml(path: str | Path, *, what: str = "config file",
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{what} {path} is not valid TOML: {exc}") from None
     except RecursionError:
-        raise error(f"{what} {path} nests arrays or tables too deeply to be a "
-                    "configuration") from None
+        raise error(f"{what} {path} nests arrays or tables too deeply to parse "
+                    "(thousands of levels): not a file this program reads") from None
     except ValueError as exc:  # e.g. an integer with more digits than Python converts
         raise error(f"{what} {path} is not valid TOML: {exc}") from None
 

@@ -144,6 +144,7 @@ def run_simulate(
             "choose one output: --out FILE.bin or FILE.mcap, --pty, or --tcp PORT"
         )
     check_rate(rate_hz)
+    check_scenario(scenario)
     config = config or Config()
     out_path = Path(out) if out is not None else None
     truth_path = Path(truth) if truth is not None else (
@@ -238,6 +239,20 @@ def recording_metadata(sim: Simulation, scenario: str, faults: list[str] | None)
         "assist_mode": r.assist_mode,
         "faults": ",".join(faults or []),
     }
+
+
+def check_scenario(scenario: str | Path) -> None:
+    """A scenario given as a file: refuse, in one line, a file no TOML parse should be asked to
+    take (invalid UTF-8, nesting deep enough to exhaust the parser, larger than 1 MB).
+
+    The keys and values are checked by :func:`ebike_viz.sim.scenario.load_scenario`.
+    """
+    from ebike_viz.config import read_toml
+    from ebike_viz.errors import ScenarioError
+
+    path = Path(scenario)
+    if path.suffix.lower() == ".toml" and path.is_file():
+        read_toml(path, what="scenario file", error=ScenarioError)
 
 
 def _same_file(a: Path, b: Path) -> bool:
