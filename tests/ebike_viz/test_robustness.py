@@ -99,7 +99,7 @@ def test_an_output_on_top_of_the_input_is_refused_and_the_input_untouched(
         target = tmp_path / "other-name.rrd"
         os.link(rec, target)
     flag = "--csv" if how.startswith("csv") else "--save"
-    code, out, err = cli(capsys, "replay", rec, "--fast", "--no-viewer", flag, target)
+    code, _out, err = cli(capsys, "replay", rec, "--fast", "--no-viewer", flag, target)
     assert code == 2
     one_error_line(err, str(target), "is the input", "choose another file name")
     assert rec.read_bytes() == before
@@ -113,7 +113,7 @@ def test_two_outputs_at_one_path_are_refused(tmp_path, ride, capsys, alias):
               "dotted": tmp_path / "." / "x.out"}[alias]
     if alias == "symlink":
         second.symlink_to(first)  # dangling: neither file exists yet
-    code, out, err = cli(capsys, "replay", ride, "--fast", "--no-viewer", "--csv", first,
+    code, _out, err = cli(capsys, "replay", ride, "--fast", "--no-viewer", "--csv", first,
                          "--save", second)
     assert code == 2
     one_error_line(err, "outputs are both", "give each its own file")
@@ -284,7 +284,7 @@ def test_a_config_file_that_cannot_be_used_gets_one_line(tmp_path, ride, capsys,
         cfg.write_bytes(text)
     else:
         cfg.write_text(text, encoding="utf-8")
-    code, out, err = cli(capsys, "inspect", ride, "--config", cfg)
+    code, _out, err = cli(capsys, "inspect", ride, "--config", cfg)
     assert code == 2
     line = one_error_line(err, *words)
     assert len(line) < 400  # a 3000-deep value is not echoed back
@@ -353,7 +353,7 @@ def test_ctrl_c_during_start_up_is_clean_and_leaves_no_empty_ride(tmp_path, dela
                             stderr=subprocess.PIPE, text=True, env=ENV)
     time.sleep(delay_s)
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    _out, err = proc.communicate(timeout=60)
     assert proc.returncode in (0, 130), err
     assert "Traceback" not in err
     assert re.search(r"stopping|interrupted", err), err
