@@ -158,6 +158,36 @@ def test_simulate_force_replaces_both_files(tmp_path, capsys):
     assert f"wrote {out}" in stdout
 
 
+@pytest.mark.xfail(strict=False, reason=(
+    "waits for atomic writes in ebike_viz/sim/outputs.py and sim/truth.py (not part of this "
+    "change): simulate writes the truth CSV and the recording in place, so a disk that fills "
+    "leaves a partial truth file"))
+def test_simulate_onto_a_full_disk_leaves_no_partial_file(tmp_path):
+    out = tmp_path / "t.mcap"
+    result = run("simulate", "--duration", "5", "--out", out, max_bytes=20_000)
+    assert result.returncode in (1, 2)
+    one_error_line(result.stderr, "File too large")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_evaluate_json_is_strict_json_with_null_for_what_cannot_be_scored(tmp_path, capsys):
+    import json
+
+    ride = tmp_path / "lossy.bin"  # a raw capture with lost frames and no recording metadata
+    assert main(["simulate", "--duration", "12", "--scenario", "standstill", "--out", str(ride),
+                 "--faults", "drop=0.3"]) == 0
+    capsys.readouterr()
+    code, out, err = cli(capsys, "evaluate", ride, "--truth", tmp_path / "lossy.truth.csv",
+                         "--json", "--skip", "1")
+    assert code == 0, err
+
+    def refuse(name: str) -> None:
+        raise AssertionError(f"{name} is not JSON")
+
+    json.loads(out, parse_constant=refuse)  # NaN / Infinity would be refused here
+    assert out.count("\n") == 1  # exactly one JSON object on one line
+
+
 # -- 3. and 4. partial outputs, a full disk, folders ---------------------------------------------
 
 
