@@ -328,7 +328,11 @@ def _say(text: str) -> None:
 def _finish(summary: Any) -> int:
     print(summary.text())
     if not summary.ok:
-        _say(f"error: could not finish {', '.join(summary.failed_outputs)} (see the notes above)")
+        # the last line says what failed and why, also when stdout went to a file
+        reasons = [next((n for n in summary.notes if n.startswith(label)),
+                        f"could not finish {label} (see the notes above)")
+                   for label in summary.failed_outputs]
+        _say(f"error: {'; '.join(reasons)}")
         return EXIT_INCOMPLETE
     return EXIT_OK
 

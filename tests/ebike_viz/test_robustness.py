@@ -203,7 +203,8 @@ def test_a_replay_that_fails_midway_leaves_the_old_csv_byte_identical(tmp_path, 
     assert "File too large" in result.stderr
     assert f"wrote {good}" not in result.stdout
     last = result.stderr.strip().splitlines()[-1]
-    assert last.startswith("ebike-viz: error: could not finish CSV export")
+    assert last.startswith(f"ebike-viz: error: CSV export {good} could not finish")
+    assert "File too large" in last
     assert good.read_bytes() == before  # the good file is still there, byte for byte
     no_part_files(tmp_path)
 
@@ -269,7 +270,7 @@ def test_a_live_recording_that_outgrows_the_disk_says_so_once_and_stays_readable
     samples = re.search(r"(\d+) samples", result.stdout)
     assert samples and int(samples.group(1)) > 400  # decoding went on after the disk filled
     last = result.stderr.strip().splitlines()[-1]
-    assert last.startswith("ebike-viz: error: could not finish recording")
+    assert last.startswith("ebike-viz: error:") and "recording" in last, last
     [recording] = folder.glob("*.mcap")
     inspected = run("inspect", recording)
     assert inspected.returncode == 0, inspected.stderr
