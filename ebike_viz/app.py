@@ -8,8 +8,10 @@ exit code and signal handling are the CLI's.  Outputs are named
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -18,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ebike_viz.config import Config
-from ebike_viz.errors import UsageError
+from ebike_viz.errors import OutputError, UsageError
 from ebike_viz.estimators.base import DEFAULT_ESTIMATORS, make_estimators
 from ebike_viz.pipeline import Summary, run_pipeline
 from ebike_viz.progress import Progress
@@ -118,6 +120,13 @@ def run_live(
     make_estimators(list(estimators), config)
     # the session enables the decoder's write path; a read-only protocol (v1) has none
     decoder = make_decoder(protocol, mount=config.imu_mount, poll=True)
+    folder = (record_dir or default_record_dir()) if record else None
+    if folder is not None:
+        check_record_folder(folder)  # before the simulator or the port starts
+    if simulate is not None:
+        from ebike_viz.sim.command import check_scenario
+
+        check_scenario(simulate)
     sim = None
     source = None
     sinks: list[Sink] = []
@@ -129,7 +138,8 @@ def run_live(
             say(f"simulator streaming scenario {simulate!r} on {port}")
         if port is None:
             raise UsageError("give --port PORT (or --simulate SCENARIO)")
-        folder = (record_dir or default_record_dir()) if record else None
+        if stop.is_set():  # Ctrl-C during start-up: no port opened, no empty ride file
+            return _stopped_before_start(port)
         source = LiveSource(port, baud=baud, record_dir=folder, config=config, protocol=protocol,
                             extra_metadata={"simulated_scenario": simulate} if simulate else None,
                             poller=decoder.poller())
@@ -167,17 +177,62 @@ def run_live(
         for sink in sinks:
             sink.abort()
         if source is not None:
-            source.close(discard_if_empty=True)
+            with contextlib.suppress(OSError):  # the error on its way out says more
+                source.close(discard_if_empty=True)
         raise
     finally:
         if sim is not None:
             sim.stop()
-    source.close(discard_if_empty=True)
-    if source.recording_error:
+    closing_error = None
+    try:
+        source.close(discard_if_empty=True)
+    except OSError as exc:  # the disk filled: the footer could not be written
+        closing_error = exc.strerror or str(exc)
+    if source.recording_error or closing_error:
         summary.failed_outputs.append(f"recording {source.recording_path}")
+        if closing_error and not source.recording_error:
+            summary.notes.append(f"recording {source.recording_path} could not be finished: "
+                                 f"{closing_error}; what was written before is readable")
     if source.discarded:
         summary.recording = None
         summary.notes.append("nothing was received, so no recording was kept")
+    return summary
+
+
+def check_record_folder(folder: Path) -> None:
+    """Create the recording folder and make sure a file can be written in it (one line if not).
+
+    Checked before anything starts, so a bad ``--record DIR`` costs no simulator start, no
+    opened port and no empty ride file.
+    """
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise OutputError(f"the recording folder {folder} is a file: pass --record DIR "
+                          "(a folder) or --no-record") from None
+    except OSError as exc:
+        raise OutputError(f"cannot create the recording folder {folder}: "
+                          f"{exc.strerror or exc}; pass --record DIR or --no-record") from None
+    probe = None
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".ebike-viz-probe-", dir=folder)
+        try:
+            os.write(fd, b"\0")  # a full disk (or a file size limit) fails here, not at open
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        raise OutputError(f"cannot write in the recording folder {folder}: "
+                          f"{exc.strerror or exc}; pass --record DIR or --no-record") from None
+    finally:
+        if probe is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(probe)
+
+
+def _stopped_before_start(port: str) -> Summary:
+    summary = Summary(f"port {port}", stopped_by_user=True)
+    summary.notes.append("stopped before the session started: nothing was read or recorded")
     return summary
 
 

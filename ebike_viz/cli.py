@@ -18,12 +18,15 @@ import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
-from ebike_viz.config import OVERRIDE_FLAGS, Config, load_config
 from ebike_viz.errors import EbikeVizError, UsageError
 from firmware_bridge.chunks import DEFAULT_BAUDRATE
 from firmware_bridge.errors import BridgeError
+from firmware_bridge.text import printable
+
+if TYPE_CHECKING:  # numpy and the rest load after the Ctrl-C handler is in place (main)
+    from ebike_viz.config import Config
 
 log = logging.getLogger("ebike_viz")
 
@@ -35,8 +38,17 @@ DEFAULT_VIEWER_PORT = 9876  # = ebike_viz.sinks.base.DEFAULT_VIEWER_PORT (not im
 MIN_SPEED, MAX_SPEED = 1e-3, 1e4
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a mistake is one line on stderr (and exit 2), not the usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"ebike-viz: error: {self.prog}: {printable(message)} "
+                         f"(see `{self.prog} --help`)\n")
+        sys.exit(EXIT_BAD_INPUT)
+
+
 def _config_options() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(add_help=False)
+    p = _Parser(add_help=False)
     g = p.add_argument_group("configuration (every command)")
     g.add_argument("--config", metavar="FILE.toml", help="load the configuration from this TOML file")
     g.add_argument("--mount", metavar="AXES",
@@ -77,7 +89,7 @@ def _viewer_options(p: argparse.ArgumentParser, *, live: bool) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     common = _config_options()
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ebike-viz",
         description="Telemetry, shadow-mode sensor fusion (Huang, Dai, Yeh) and Rerun views for "
                     "torque-sensorless power-assist e-bikes.",
@@ -91,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "(MCAP) unless --no-record. Ctrl-C ends it with a summary.",
     )
     src = live.add_mutually_exclusive_group(required=True)
-    src.add_argument("--port", metavar="PORT",
+    src.add_argument("--port", metavar="PORT", type=_port_spec,
                      help="serial port (/dev/ttyUSB0, COM3), URL (socket://host:port, "
                           "rfc2217://, loop://) or 'auto' for the single likely bike")
     src.add_argument("--simulate", metavar="SCENARIO",
@@ -268,13 +280,39 @@ def _tcp_port(text: str) -> int:
     return value
 
 
+#: pyserial URL schemes whose address is host:port.
+_HOST_PORT_SCHEMES = ("socket", "rfc2217")
+
+
+def _port_spec(text: str) -> str:
+    """--port: a device, or a URL whose host and port are there and in range."""
+    scheme, sep, rest = text.partition("://")
+    if not sep or scheme.lower() not in _HOST_PORT_SCHEMES:
+        return text  # a device path, COM3, auto, loop://: opening it says what is wrong
+    example = f"{scheme}://127.0.0.1:5000"
+    address = rest.split("?", 1)[0].split("/", 1)[0]
+    host, colon, number = address.rpartition(":")
+    if not colon or not number:
+        raise argparse.ArgumentTypeError(f"{text!r} names no port; write it like {example}")
+    if not host or host in ("[]",):
+        raise argparse.ArgumentTypeError(f"{text!r} names no host; write it like {example}")
+    if not number.isdigit() or not 1 <= int(number) <= 65535:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: the port must be a number from 1 to 65535, not {number!r}")
+    return text
+
+
 def config_from_args(args: argparse.Namespace) -> Config:
+    from ebike_viz.config import OVERRIDE_FLAGS, load_config
+
     overrides: dict[str, dict[str, Any]] = {}
+    names: dict[str, str] = {}
     for flag, (section, key) in OVERRIDE_FLAGS.items():
         value = getattr(args, flag, None)
         if value is not None:
             overrides.setdefault(section, {})[key] = value
-    return load_config(args.config, overrides)
+            names[f"{section}.{key}"] = "--" + flag.replace("_", "-")
+    return load_config(args.config, overrides, override_names=names)
 
 
 def _outputs(args: argparse.Namespace) -> list[tuple[str, str]]:
@@ -308,15 +346,17 @@ def _estimators(args: argparse.Namespace) -> list[str]:
 
 
 def _say(text: str) -> None:
-    from firmware_bridge.text import printable
-
     print(f"ebike-viz: {printable(text)}", file=sys.stderr, flush=True)
 
 
 def _finish(summary: Any) -> int:
     print(summary.text())
     if not summary.ok:
-        _say(f"error: could not finish {', '.join(summary.failed_outputs)} (see the notes above)")
+        # the last line says what failed and why, also when stdout went to a file
+        reasons = [next((n for n in summary.notes if n.startswith(label)),
+                        f"could not finish {label} (see the notes above)")
+                   for label in summary.failed_outputs]
+        _say(f"error: {'; '.join(reasons)}")
         return EXIT_INCOMPLETE
     return EXIT_OK
 
@@ -435,11 +475,16 @@ _STOPPABLE = {"live", "replay", "calibrate"}
 
 def main(argv: Sequence[str] | None = None) -> int:
     stop = threading.Event()
-    previous = None
+    # First thing, before numpy and the rest are imported: a Ctrl-C during start-up
+    # ends the session cleanly instead of a traceback from the middle of an import.
+    previous = install_stop_handler(stop)
     try:
         args = build_parser().parse_args(argv)
-        if args.command in _STOPPABLE:  # before anything opens: Ctrl-C in start-up ends cleanly
-            previous = install_stop_handler(stop)
+        if args.command not in _STOPPABLE and previous is not None:
+            restore_handlers(previous)  # these end on KeyboardInterrupt, below
+            previous = None
+            if stop.is_set():
+                raise KeyboardInterrupt
         logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                             format="ebike-viz: %(levelname)s %(name)s: %(message)s")
         load_plugins(args.plugin)
@@ -453,6 +498,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:  # `ebike-viz inspect x | head`
         return EXIT_OK
+    except SystemExit as exc:  # argparse: --help (0) or a mistake, already said in one line
+        return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
     finally:
         if previous is not None:
             restore_handlers(previous)
