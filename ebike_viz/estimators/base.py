@@ -131,6 +131,7 @@ def make_estimators(names: Sequence[str], config: Config) -> list[Estimator]:
 
 
 def _load_builtins() -> None:
+    import ebike_viz.baselines  # madgwick, mahony, fusion: only those whose package is installed
     import ebike_viz.estimators.improved  # registers "improved" (numba loads on first use)
     import ebike_viz.estimators.paper  # noqa: F401  (registers "paper")
 
