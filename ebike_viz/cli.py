@@ -163,19 +163,28 @@ def build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("--json", action="store_true", help="print exactly one JSON object")
 
     evaluate = sub.add_parser(
-        "evaluate", parents=[common], help="score the observer against a truth CSV",
-        description="Run the observer on a recording or capture and print RMS and max error per "
-                    "quantity against the simulator's truth CSV.",
+        "evaluate", parents=[common], help="score the estimators against truth",
+        description="Run the estimators on a recording or capture and print RMS and max error per "
+                    "quantity against the simulator's truth CSV; or on a real data set (a BROAD "
+                    ".mat trial, RepoIMU .csv), which carries its own truth (roll and pitch). "
+                    "--report DIR writes the accuracy report over the standard data sets.",
     )
-    evaluate.add_argument("path", type=Path, help="recording (.mcap) or raw capture (.bin)")
-    evaluate.add_argument("--truth", type=Path, required=True, metavar="TRUTH.csv")
-    evaluate.add_argument("--skip", type=_nonnegative, default=5.0, metavar="S",
-                          help="seconds of convergence not scored after each start (default 5)")
+    evaluate.add_argument("path", type=Path, nargs="?",
+                          help="recording (.mcap), raw capture (.bin), or real data (.mat, .csv)")
+    evaluate.add_argument("--truth", type=Path, metavar="TRUTH.csv",
+                          help="the simulator's truth CSV (not for real data sets)")
+    evaluate.add_argument("--skip", type=_nonnegative, default=None, metavar="S",
+                          help="seconds of convergence not scored after each start (default 5; "
+                               "--report: 10 for rides, 5 for real data)")
     evaluate.add_argument("--json", action="store_true", help="print exactly one JSON object")
-    evaluate.add_argument("--estimators", default="paper", metavar="LIST",
-                          help="estimators to score, comma-separated (default: paper)")
+    evaluate.add_argument("--estimators", default="paper,improved", metavar="LIST",
+                          help="estimators to score, comma-separated (default: paper,improved; "
+                               "add madgwick,mahony,fusion with the eval extra)")
     evaluate.add_argument("--protocol", metavar="NAME",
                           help="device protocol (default: ebike-v1, or what a recording says)")
+    evaluate.add_argument("--report", type=Path, metavar="DIR",
+                          help="write DIR/accuracy.md and plots over the standard data sets "
+                               "(needs matplotlib: the eval extra); no PATH then")
     return parser
 
 
@@ -359,9 +368,19 @@ def cmd_inspect(args: argparse.Namespace, config: Config, stop: threading.Event)
 
 
 def cmd_evaluate(args: argparse.Namespace, config: Config, stop: threading.Event) -> int:
-    from ebike_viz.evaluate import run_evaluate
+    from ebike_viz.evaluate import DEFAULT_SKIP_S, run_evaluate
 
-    return run_evaluate(args.path, args.truth, config=config, skip_s=args.skip,
+    if args.report is not None:
+        if args.path is not None or args.truth is not None or args.json:
+            raise UsageError("--report runs the standard data sets: give no PATH, --truth or --json")
+        from ebike_viz.report import run_report
+
+        return run_report(args.report, config=config, estimators=_estimators(args),
+                          skip_s=args.skip)
+    if args.path is None:
+        raise UsageError("evaluate needs a recording and --truth, a real data set, or --report DIR")
+    return run_evaluate(args.path, args.truth, config=config,
+                        skip_s=DEFAULT_SKIP_S if args.skip is None else args.skip,
                         as_json=args.json, estimators=_estimators(args), protocol=args.protocol)
 
 
