@@ -192,8 +192,20 @@ class Scored:
     estimates: dict[str, Estimates]
     assist: dict[str, AssistForces]
     truth: dict[str, np.ndarray]  # quantity → (n,) in the table's units, NaN where none
+    matched: np.ndarray  # bool (n,): the sample has a truth row
     scored: dict[str, np.ndarray]  # estimator → bool (n,): matched and past the skip
     stats: dict[str, dict[str, ErrorStats]]  # estimator → quantity → error
+    skip_s: float
+    skip_after_restarts: bool
+
+    def rescored(self, *, skip_s: float | None = None,
+                 skip_after_restarts: bool | None = None) -> Scored:
+        """The same estimates scored with another skip rule."""
+        return score_samples(
+            self.time_ns, self.estimates, self.assist, self.truth, matched=self.matched,
+            skip_s=self.skip_s if skip_s is None else skip_s,
+            skip_after_restarts=(self.skip_after_restarts if skip_after_restarts is None
+                                 else skip_after_restarts))
 
     def error(self, estimator: str, quantity: str) -> np.ndarray:
         """Per-sample error (estimate − truth) in the quantity's unit; NaN where not scored."""
@@ -213,12 +225,14 @@ def run_estimators(samples: SampleChunk, names: Sequence[str], config: Config,
 def score_samples(
     time_ns: np.ndarray, estimates: dict[str, Estimates], assist: dict[str, AssistForces],
     truth: dict[str, np.ndarray], *, skip_s: float, matched: np.ndarray | None = None,
+    skip_after_restarts: bool = True,
 ) -> Scored:
     """Score every estimator's estimates on the samples ``matched`` with a truth row.
 
     ``truth`` holds, per quantity it has, one value per sample in the unit of
     :data:`QUANTITIES` (NaN where none).  The first ``skip_s`` after every
-    (re)start of an estimator are left out.  A quantity is scored where both
+    (re)start of an estimator are left out (``skip_after_restarts`` False: after
+    the first sample only, so the recovery from a reboot or a long gap counts).  A quantity is scored where both
     truth and estimate are finite; one that an estimator does not estimate
     (all NaN, e.g. an AHRS filter's acceleration and so its force) is left out.
     """
@@ -229,7 +243,7 @@ def score_samples(
     scores: dict[str, dict[str, ErrorStats]] = {}
     masks: dict[str, np.ndarray] = {}
     for name, est in estimates.items():
-        starts = np.flatnonzero(est.restart)
+        starts = np.flatnonzero(est.restart) if skip_after_restarts else np.zeros(1, np.int64)
         if starts.size == 0 or starts[0] != 0:
             starts = np.concatenate([[0], starts])
         since = t_us - t_us[starts[np.searchsorted(starts, np.arange(t_us.size),
@@ -254,7 +268,8 @@ def score_samples(
                 stats[q] = ErrorStats(QUANTITIES[q][0], float(np.sqrt(np.mean(err * err))),
                                       float(np.max(np.abs(err))), float(np.mean(err)))
         scores[name] = stats
-    return Scored(np.asarray(time_ns, np.int64), estimates, assist, truth, masks, scores)
+    return Scored(np.asarray(time_ns, np.int64), estimates, assist, truth, matched, masks, scores,
+                  float(skip_s), skip_after_restarts)
 
 
 def _values(est: Estimates, forces: AssistForces) -> dict[str, np.ndarray]:
@@ -372,13 +387,14 @@ def real_data_config(config: Config) -> Config:
 
 
 def score_dataset(rec: ImuRecording, *, config: Config, skip_s: float,
-                  estimators: Sequence[str]) -> Scored:
+                  estimators: Sequence[str], skip_after_restarts: bool = True) -> Scored:
     """Every estimator on a real recording, scored on roll and pitch against its reference."""
     config = real_data_config(config)
     est, forces = run_estimators(rec, estimators, config)
     truth = {"roll": np.degrees(rec.roll_rad), "pitch": np.degrees(rec.pitch_rad)}
     matched = np.isfinite(truth["roll"]) & np.isfinite(truth["pitch"])
-    return score_samples(rec.time_ns, est, forces, truth, skip_s=skip_s, matched=matched)
+    return score_samples(rec.time_ns, est, forces, truth, skip_s=skip_s, matched=matched,
+                         skip_after_restarts=skip_after_restarts)
 
 
 def evaluate_dataset(
