@@ -45,7 +45,14 @@ BASELINES = {
 
 def available_baselines() -> list[str]:
     """The baseline names whose package is importable here."""
-    return [name for name, (pkg, _) in BASELINES.items() if importlib.util.find_spec(pkg)]
+    return [name for name, (pkg, _) in BASELINES.items() if _installed(pkg)]
+
+
+def _installed(package: str) -> bool:
+    try:
+        return importlib.util.find_spec(package) is not None
+    except (ImportError, ValueError):
+        return False
 
 
 class _QuaternionFilter:

@@ -1,14 +1,16 @@
-"""``evaluate``: the observer on simulated recordings against their truth files."""
+"""``evaluate``: the estimators on simulated recordings against their truth files, and on real data."""
 
 from __future__ import annotations
 
 import io
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from ebike_viz.evaluate import EvaluationError, evaluate_recording, run_evaluate
+from ebike_viz.evaluate import EvaluationError, _json_safe, evaluate_recording, run_evaluate
 from ebike_viz.sim import SimulationError, run_simulate
 
 #: Error bounds (RMS) a faithful implementation of the paper meets on honest physics.
@@ -105,3 +107,82 @@ def test_unwritable_or_wrong_outputs_fail_before_simulating(tmp_path: Path) -> N
     with pytest.raises(SimulationError, match="is a folder"):
         (tmp_path / "dir.bin").mkdir()
         run_simulate("paper", out=tmp_path / "dir.bin")
+
+
+# -- real data: the data set carries its truth ------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[2]
+REAL = ROOT / "recordings" / "real"
+REPOIMU = REAL / "repoIMU.csv"
+BROAD = REAL / "broad_10_undisturbed_slow_translation_A.mat"
+
+
+def _evaluate_json(*args: str) -> dict:
+    proc = subprocess.run([sys.executable, "-m", "ebike_viz", "evaluate", *args, "--json"],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)  # exactly one JSON object, or this raises
+
+
+@pytest.mark.parametrize(("path", "name", "bounds"), [
+    # (paper roll, paper pitch, improved roll, improved pitch) RMS upper bounds, degrees
+    (REPOIMU, "RepoIMU", (0.6, 0.9, 0.6, 0.8)),
+    (BROAD, "BROAD trial 10", (5.0, 5.0, 1.0, 0.6)),
+])
+def test_real_data_without_truth_file(path: Path, name: str, bounds: tuple) -> None:
+    doc = _evaluate_json(str(path.relative_to(ROOT)))
+    assert doc["dataset"] == name and doc["aligned_on"] == "dataset"
+    assert list(doc["estimators"]) == ["paper", "improved"]  # the default
+    assert doc["missing"] == ["yaw_rate", "accel", "speed", "motor_force"]
+    notes = " ".join(doc["notes"])
+    assert "wheel speed 0 and not stale" in notes and "identity mount" in notes
+    assert doc["samples"] >= doc["matched"] >= doc["scored"] > 5000
+    paper, improved = doc["estimators"]["paper"], doc["estimators"]["improved"]
+    assert set(paper) == set(improved) == {"roll", "pitch"}
+    got = (paper["roll"]["rms"], paper["pitch"]["rms"], improved["roll"]["rms"],
+           improved["pitch"]["rms"])
+    assert all(0.05 < g < b for g, b in zip(got, bounds, strict=True)), got
+    for stats in (paper, improved):
+        for q in ("roll", "pitch"):
+            assert stats[q]["unit"] == "deg"
+            assert stats[q]["rms"] <= stats[q]["max"] < 20.0
+    if name.startswith("BROAD"):  # the held-out data set: improved is far better there
+        assert improved["roll"]["rms"] < paper["roll"]["rms"] / 2
+        assert improved["pitch"]["rms"] < paper["pitch"]["rms"] / 2
+
+
+def test_real_data_table_says_how_it_was_fed() -> None:
+    out = io.StringIO()
+    assert run_evaluate(REPOIMU, stdout=out, estimators=["improved"]) == 0
+    text = out.getvalue()
+    assert "RepoIMU, real data with its own truth" in text
+    assert "not scored, the truth lacks them: yaw_rate, accel, speed, motor_force" in text
+    assert "wheel speed 0 and not stale" in text and "identity mount" in text
+    assert [line.split()[0] for line in text.splitlines()[2:4]] == ["roll", "pitch"]
+
+
+def test_real_data_errors(paper_mcap: tuple[Path, Path], tmp_path: Path) -> None:
+    recording, truth = paper_mcap
+    with pytest.raises(EvaluationError, match="needs --truth"):
+        run_evaluate(recording, stdout=io.StringIO())
+    with pytest.raises(EvaluationError, match="not a RepoIMU CSV"):
+        run_evaluate(truth, stdout=io.StringIO())  # a simulator truth CSV on its own
+    with pytest.raises(EvaluationError, match="no such file"):
+        run_evaluate(tmp_path / "missing.mat", stdout=io.StringIO())
+    bad = tmp_path / "bad.mat"
+    bad.write_bytes(b"not a mat file")
+    with pytest.raises(EvaluationError, match="BROAD") as info:
+        run_evaluate(bad, stdout=io.StringIO())
+    assert "\n" not in str(info.value)
+
+
+def test_json_has_null_for_nan() -> None:
+    assert _json_safe({"a": float("nan"), "b": [1.0, float("inf")], "c": "x"}) == {
+        "a": None, "b": [1.0, None], "c": "x"}
+
+
+def test_report_refuses_a_path_too(tmp_path: Path) -> None:
+    from ebike_viz.cli import main
+
+    assert main(["evaluate", str(REPOIMU), "--report", str(tmp_path)]) == 2
+    assert main(["evaluate"]) == 2
