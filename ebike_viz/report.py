@@ -30,7 +30,6 @@ import ebike_viz
 from ebike_viz.config import Config
 from ebike_viz.errors import OutputError, UsageError
 from ebike_viz.evaluate import (
-    REAL_DATA_NOTES,
     ErrorStats,
     Scored,
     align,
@@ -328,10 +327,22 @@ def markdown(results: Sequence[Result], *, estimators: Sequence[str], command: s
         "roll/pitch pole radii before the radius was chosen on the tuning rides, so it is not a "
         "pristine hold-out for that one parameter.",
         "",
-        "**Real data without a wheel** (RepoIMU, BROAD): the truth has roll and pitch only; yaw "
-        "rate, acceleration, speed and force are not scored. " + "; ".join(
-            n[0].upper() + n[1:] for n in REAL_DATA_NOTES) + ". `ebike-viz evaluate FILE` says "
-        "the same when it scores one of them (docs/estimators.md, \"Real data without a wheel\").",
+        "**Real data without a wheel** (RepoIMU, BROAD). The truth has roll and pitch only; yaw "
+        "rate, acceleration, speed and force are not scored. The wheel speed is 0 and **not "
+        "stale** (status 0): the sensor does not travel, so \"not moving\" is true, and the gyro "
+        "bias is learnt whenever the sensor is calm. `improved` runs with "
+        "`mount_calibration = \"given\"` and the identity mount: the sensor *is* the body whose "
+        "attitude the truth gives, and levelling it at its first standstill would take its "
+        "starting attitude for level. `ebike-viz evaluate FILE` prints both notes when it scores "
+        "one of these files (docs/estimators.md, \"Real data without a wheel\", has the "
+        "figures for the alternatives).",
+        "",
+        "One file at a time, with the same scoring (real data: 5 s skip; a recording: `--skip` "
+        "after every restart):",
+        "",
+        "    ebike-viz evaluate recordings/real/repoIMU.csv --estimators paper,improved,madgwick",
+        "    ebike-viz evaluate recordings/commute-faults.bin "
+        "--truth recordings/commute-faults.truth.csv.gz --json",
         "",
         "## Results",
         "",

@@ -48,7 +48,7 @@ def test_report_writes_markdown_and_plots(tmp_path: Path) -> None:
     for piece in ("| data set | estimator | roll ° | pitch ° | yaw rate °/s | accel m/s² | force N |",
                   "| short ride (held out) | improved |", "| RepoIMU (tuning) | paper |",
                   "    ebike-viz evaluate --report DIR", "## Targets", "tuning", "held out",
-                  "wheel speed 0 and not stale", "identity mount",
+                  "wheel speed is 0 and **not stale**", "identity mount",
                   "![short-ride.png](accuracy/short-ride.png)"):
         assert piece in text, piece
     assert [p.name for p in pngs] == ["short-ride.png", "repoimu.png"]
