@@ -245,8 +245,10 @@ def targets(results: Sequence[Result]) -> list[Target]:
         for q in ("roll", "pitch"):
             mine = s["improved"][q].rms
             if not baselines:
-                out.append(Target(f"{r.dataset.name} {q}: see below", f"improved {mine:.3f}°",
-                                  None, "no AHRS baseline ran (install the eval extra)"))
+                out.append(Target(
+                    f"{r.dataset.name}: improved against the AHRS baselines on {q} RMS",
+                    f"improved {mine:.3f}°", None,
+                    "no baseline ran: --estimators ...,madgwick,mahony,fusion (eval extra)"))
                 continue
             best = min(baselines, key=lambda n: s[n][q].rms)
             other = s[best][q].rms
@@ -357,7 +359,9 @@ def markdown(results: Sequence[Result], *, estimators: Sequence[str], command: s
         "",
     ]
     missed = [t for t in items if t.held is False]
-    out.append(f"{len(items) - len(missed)} of {len(items)} targets hold."
+    unmeasured = sum(t.held is None for t in items)
+    out.append(f"{sum(t.held is True for t in items)} of {len(items)} targets hold"
+               + (f", {unmeasured} not measured." if unmeasured else ".")
                + (" Missed: " + "; ".join(t.what for t in missed) + "." if missed else "")
                + " docs/estimators.md (\"Where the misses come from\") discusses the misses.")
     out.append("")
@@ -467,4 +471,4 @@ def run_report(folder: str | Path, *, config: Config | None = None,
 
 __all__ = ["REPORT_COMMAND", "DataSet", "ReportError", "Result", "Target", "markdown",
            "plot_errors", "results_table", "run_datasets", "run_report", "standard_datasets",
-           "targets", "write_report"]
+           "targets", "targets_table", "write_report"]

@@ -59,16 +59,18 @@ def test_report_writes_markdown_and_plots(tmp_path: Path) -> None:
 
 
 def test_targets_from_the_figures() -> None:
-    results = run_datasets(_small()[:1], config=Config(), estimators=["paper", "improved"])
+    results = run_datasets(_small(), config=Config(), estimators=["paper", "improved"])
     items = targets(results)
     assert [t.what.split(" on ")[1] for t in items] == [
-        "roll RMS", "pitch RMS", "yaw rate RMS", "accel RMS", "force RMS"]
+        "roll RMS", "pitch RMS", "yaw rate RMS", "accel RMS", "force RMS", "roll RMS", "pitch RMS"]
+    # no AHRS baseline ran: the real-data targets are not measured rather than held or missed
+    assert [t.held for t in items[5:]] == [None, None] and "madgwick" in items[5].margin
     s = results[0].stats
     ratio = s["paper"]["yaw_rate"].rms / s["improved"]["yaw_rate"].rms
     assert items[2].held == (ratio >= 2.0) and f"{ratio:.3f}×" in items[2].figure
     text = markdown(results, estimators=["paper", "improved"], command="x", plots=[],
                     skip_s=None)
-    assert "targets hold" in text and "## Roll and pitch error" not in text
+    assert "targets hold, 2 not measured." in text and "## Roll and pitch error" not in text
 
 
 def test_missing_matplotlib_is_one_line(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
