@@ -304,8 +304,11 @@ def markdown(results: Sequence[Result], *, estimators: Sequence[str], command: s
         + (f" ({versions}; each with its library's default gains)" if versions else "")
         + ". All run on the same samples (bike frame FLU) through the estimator seam; the AHRS "
         "baselines (`ebike_viz/baselines.py`) estimate attitude only, so their other cells are "
-        "empty. Assist force is eq. (2) with the limits from each estimator's acceleration and "
-        "ĝ3 (`assist_for`), against eq. (2) on the true state.",
+        "empty. They take the actual step between samples and restart at a reboot or a long gap "
+        "like every estimator here (the earlier table in docs/estimators.md ran them in the "
+        "libraries' batch mode, one fixed step and no restart: hence small differences on the "
+        "fault rides). Assist force is eq. (2) with the limits from each estimator's "
+        "acceleration and ĝ3 (`assist_for`), against eq. (2) on the true state.",
         "",
         f"RMS / max |error|. Not scored: {skip} (convergence, not tracking). A reboot or a long "
         "gap in the middle of a ride restarts every estimator, and the recovery after it *is* "
