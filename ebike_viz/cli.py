@@ -47,7 +47,7 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(EXIT_BAD_INPUT)
 
 
-def _config_options() -> argparse.ArgumentParser:
+def _config_options() -> _Parser:
     p = _Parser(add_help=False)
     g = p.add_argument_group("configuration (every command)")
     g.add_argument("--config", metavar="FILE.toml", help="load the configuration from this TOML file")
@@ -524,7 +524,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             restore_handlers(previous)
 
 
-def install_stop_handler(stop: threading.Event) -> dict[int, Any] | None:
+def install_stop_handler(stop: threading.Event) -> dict[signal.Signals, Any] | None:
     """First Ctrl-C asks the session to end cleanly; a second one interrupts.
 
     Returns the handlers it replaced (for :func:`restore_handlers`), None off the main thread.
@@ -544,7 +544,7 @@ def install_stop_handler(stop: threading.Event) -> dict[int, Any] | None:
     return previous
 
 
-def restore_handlers(previous: dict[int, Any]) -> None:
+def restore_handlers(previous: dict[signal.Signals, Any]) -> None:
     for signum, handler in previous.items():
         signal.signal(signum, handler)
 

@@ -54,7 +54,8 @@ def yaw_rate(omega_s: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray) -
     return (w[..., 0] * np.cos(roll_rad) - w[..., 1] * np.sin(roll_rad)) / np.cos(pitch_rad)
 
 
-def world_from_bike(roll_rad: np.ndarray, pitch_rad: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
+def world_from_bike(roll_rad: np.ndarray | float, pitch_rad: np.ndarray | float,
+                    yaw_rad: np.ndarray | float) -> np.ndarray:
     """Rotation matrices ``(n, 3, 3)`` from bike FLU to a world frame (x east, y north, z up).
 
     Yaw about up, then pitch (nose up is a negative turn about the left axis),

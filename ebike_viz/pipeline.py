@@ -69,7 +69,8 @@ class Summary:
     notes: list[str] = field(default_factory=list)
     counters: dict[str, int] = field(default_factory=dict)
     stopped_by_user: bool = False
-    skipped_bytes: int = 0  # data the app itself skipped (fell behind, recording caps)
+    skipped_bytes: int = 0  # data the app itself skipped (it fell behind)
+    unrecorded_bytes: int = 0  # decoded but not recorded (recording caps, a full disk)
     app_skipped_frames: int = 0  # frames missing because the app dropped reads (not the link)
     failed_outputs: list[str] = field(default_factory=list)  # outputs that could not finish
     estimators: list[str] = field(default_factory=list)
@@ -91,6 +92,9 @@ class Summary:
         if self.skipped_bytes:
             lines.append(f"the app itself skipped {self.skipped_bytes} bytes "
                          f"({self.app_skipped_frames} frames; not lost on the link, see the notes)")
+        if self.unrecorded_bytes:
+            lines.append(f"{self.unrecorded_bytes} bytes were decoded but not recorded "
+                         "(see the notes)")
         if self.recording is not None:
             lines.append(f"recording: {self.recording}")
         lines += [f"wrote {p}" for p in self.outputs]
@@ -273,6 +277,7 @@ def run_pipeline(
     summary.bad_frames = c.bad_frames
     summary.outages = getattr(source, "outages", 0)
     summary.skipped_bytes = getattr(source, "skipped_bytes", 0)
+    summary.unrecorded_bytes = getattr(source, "unrecorded_bytes", 0)
     summary.counters = c.as_dict()
     summary.notes[:0] = list(source.notes)
     summary.outputs = [path for s in sinks for path in s.outputs]

@@ -276,7 +276,7 @@ def targets_table(items: Sequence[Target]) -> str:
 
 
 def _versions(estimators: Sequence[str]) -> str:
-    parts = []
+    parts: list[str] = []
     for name, pkg in (("madgwick", "ahrs"), ("mahony", "ahrs"), ("fusion", "imufusion")):
         if name in estimators and pkg not in " ".join(parts):
             with contextlib.suppress(importlib.metadata.PackageNotFoundError):

@@ -215,10 +215,13 @@ class LiveSource:
 
     @property
     def skipped_bytes(self) -> int:
-        """Bytes the app itself did not decode (it fell behind) or did not record (a cap),
-        not lost on the link."""
-        stats = self.link.stats
-        return int(stats.queue_dropped_bytes + stats.recording_skipped_bytes)
+        """Bytes the app itself did not decode (it fell behind), not lost on the link."""
+        return int(self.link.stats.queue_dropped_bytes)
+
+    @property
+    def unrecorded_bytes(self) -> int:
+        """Bytes decoded but not recorded (a recording cap, or the disk)."""
+        return int(self.link.stats.recording_skipped_bytes)
 
     @property
     def outages(self) -> int:

@@ -502,7 +502,7 @@ class RecordingWriter:
         if self.error is not None:
             return
         self.error = _disk_message(self.path, exc)
-        log.error("recording stopped: %s", self.error)
+        log.info("recording stopped: %s", self.error)  # the owner reports it to the user
         # If there is still room for a few bytes, the file itself says why it ends.
         payload = json.dumps({"kind": "recording_failed", "reason": self.error}).encode()
         with contextlib.suppress(OSError, ValueError):
@@ -1017,7 +1017,7 @@ def _has_footer(f: BinaryIO, size: int) -> bool:
 
 def _check_raw_capture(p: Path, f: BinaryIO, head: bytes, size: int) -> None:
     """Reject files that cannot be the bike's byte stream (see :func:`open_source`)."""
-    window = head
+    window: bytes | None = head
     if head.count(0) == len(head):
         window = _first_nonzero(p, f)
         if window is None:
@@ -1025,6 +1025,7 @@ def _check_raw_capture(p: Path, f: BinaryIO, head: bytes, size: int) -> None:
                 f"{p} contains only zero bytes ({size:,} bytes), no frames: it is not a "
                 "recording or raw capture (a disk or copy failure?)"
             )
+    assert window is not None
     arr = np.frombuffer(window, np.uint8)
     zeros = np.flatnonzero(arr == 0)
     if zeros.size:

@@ -190,7 +190,7 @@ def inspect_path(path: str | Path) -> Inspection:
             n_samples += len(s)
             segments.update(np.unique(s.segment).tolist())
         for m in tel.logs:
-            if len(logs) < MAX_LOG_MESSAGES:
+            if len(logs) < MAX_LOG_MESSAGES and isinstance(m.message, msgs.Log):
                 level = _level_name(m.message.level)
                 logs.append(f"[{level}] {m.message.text}")
         n_events += len(block.events)
@@ -206,7 +206,8 @@ def inspect_path(path: str | Path) -> Inspection:
         damage = (f"the capture ends inside a frame: its last {tail} bytes (after the last "
                   "0x00) were cut and are not counted")
     counters = stream.counters.as_dict()
-    counters["frames_seen"] = stream.counters.frames_seen
+    counters["frames_seen"] = getattr(stream.counters, "frames_seen", stream.counters.good_frames
+                                      + stream.counters.bad_frames)
     span = (last_ns - first_ns) * 1e-9 if first_ns is not None and last_ns is not None else 0.0
     rate = (n_samples - 1) / span if span > 0 else 0.0
     dev = stream.device

@@ -761,7 +761,7 @@ class LiveLink:
     def _recorder_failed(self, exc: BaseException) -> None:
         if self._rec.error is None:  # once: the recorder is not called again
             self._rec.error = _short(exc)
-            log.error("recording stopped: %s", self._rec.error)
+            log.info("recording stopped: %s", self._rec.error)  # recording_error carries it
 
 
 __all__ = [

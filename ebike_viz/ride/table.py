@@ -3,7 +3,8 @@
 Degrees and deg/s at this edge; SI inside.  The paper's shadow keeps the
 unprefixed columns it always had (``roll_deg`` … ``observer_restart``), in
 their old order; every other estimator follows as a group of columns
-prefixed with its name (``improved_roll_deg``, …).
+prefixed with its name: ``<name>_roll_deg``, ``_pitch_deg``, ``_yaw_rate_dps``,
+``_accel_mps2``, ``_speed_mps``, ``_motor_force_N`` and ``_restart``.
 """
 
 from __future__ import annotations
@@ -42,6 +43,10 @@ ESTIMATOR_COLUMNS: list[tuple[str, _Of]] = [
     ("restart", lambda e, a, b: e.restart.astype(np.uint8)),
 ]
 _BY_NAME = dict(ESTIMATOR_COLUMNS)
+#: The group of every estimator but the paper's shadow: what compares estimators (the
+#: paper's full group keeps its states and force parts; one CSV cell costs the same for all).
+OTHER_COLUMNS = ("roll_deg", "pitch_deg", "yaw_rate_dps", "accel_mps2", "speed_mps",
+                 "motor_force_N", "restart")
 
 #: Columns of every table, from the samples and the device's own estimates.
 COMMON_COLUMNS: dict[str, Callable[[RideBlock], np.ndarray]] = {
@@ -97,6 +102,6 @@ def sample_columns(block: RideBlock) -> dict[str, np.ndarray]:
         if estimator == UNPREFIXED:
             continue
         forces = block.assist[estimator]
-        for name, of in ESTIMATOR_COLUMNS:
-            cols[column_name(estimator, name)] = of(est, forces, block)
+        for name in OTHER_COLUMNS:
+            cols[column_name(estimator, name)] = _BY_NAME[name](est, forces, block)
     return cols

@@ -172,23 +172,36 @@ def run_simulate(
                    config=config, assist_mode=assist_mode, live=live)
     ride = sim.ride
     print_(describe(sim))
-    if truth_path is not None:
-        write_truth_csv(truth_path, ride)
     if out_path is not None:
-        disconnect = None
-        if sim.report.disconnect_at_s is not None:
-            disconnect = (sim.report.disconnect_at_s, sim.report.disconnect_s)
-        if out_path.suffix.lower() == ".mcap":
-            write_recording(out_path, sim.stream, metadata=recording_metadata(sim, scenario, faults),
-                            disconnect=disconnect)
-        else:
-            write_capture(out_path, sim.stream)
+        # both files go to temporary names beside their targets and are renamed into place
+        # only once both are complete: a full disk leaves no half ride and no orphan truth
+        assert truth_path is not None
+        truth_tmp, out_tmp = _temp_beside(truth_path), _temp_beside(out_path)
+        try:
+            write_truth_csv(truth_tmp, ride)
+            disconnect = None
+            if sim.report.disconnect_at_s is not None:
+                disconnect = (sim.report.disconnect_at_s, sim.report.disconnect_s)
+            if out_path.suffix.lower() == ".mcap":
+                write_recording(out_tmp, sim.stream,
+                                metadata=recording_metadata(sim, scenario, faults),
+                                disconnect=disconnect)
+            else:
+                write_capture(out_tmp, sim.stream)
+            os.replace(truth_tmp, truth_path)
+            os.replace(out_tmp, out_path)
+        except OSError as exc:
+            raise SimulationError(f"cannot write {exc.filename or out_path}: "
+                                  f"{exc.strerror or exc}; nothing was written") from None
+        finally:
+            for tmp in (truth_tmp, out_tmp):
+                tmp.unlink(missing_ok=True)
         size = out_path.stat().st_size
         print_(f"wrote {out_path} ({size / 1e6:.2f} MB) and truth {truth_path}")
         return 0
 
     disconnect = None
-    if sim.faults.disconnect:
+    if sim.faults.disconnect and sim.report.disconnect_at_s is not None:
         disconnect = (sim.report.disconnect_at_s, sim.report.disconnect_s)
     if truth_path is not None:
         print_(f"truth {truth_path}")
@@ -200,6 +213,7 @@ def run_simulate(
         if pty:
             stats = serve_pty(sim.stream, on_ready=ready, stop=stop, disconnect=disconnect)
         else:
+            assert tcp_port is not None  # one output was chosen above
             stats = serve_tcp(sim.stream, host=tcp_host, port=int(tcp_port), on_ready=ready,
                               stop=stop, disconnect=disconnect)
     except KeyboardInterrupt:
@@ -253,6 +267,11 @@ def check_scenario(scenario: str | Path) -> None:
     path = Path(scenario)
     if path.suffix.lower() == ".toml" and path.is_file():
         read_toml(path, what="scenario file", error=ScenarioError)
+
+
+def _temp_beside(path: Path) -> Path:
+    """A temporary name in ``path``'s folder, with its suffixes (``.truth.csv.gz`` stays gzip)."""
+    return path.with_name(f".{path.name}.{os.getpid()}.part{''.join(path.suffixes)}")
 
 
 def _same_file(a: Path, b: Path) -> bool:

@@ -106,6 +106,9 @@ def write_recording(
         raise SimulationError(f"cannot write {path}: {exc.strerror or exc}") from None
     finally:
         writer.close()
+    problem = getattr(writer, "error", None)  # the writer says a failed write, it does not raise
+    if problem:
+        raise SimulationError(str(problem))
     return path
 
 

@@ -271,6 +271,9 @@ _PALETTE = [((220, 60, 60), (60, 110, 230)), ((240, 150, 20), (40, 170, 170)),
             ((170, 60, 200), (40, 170, 80)), ((200, 200, 60), (120, 80, 40))]
 _FIRMWARE = ((250, 170, 170), (160, 190, 250))
 _GREY = (150, 150, 150)
+#: The estimator that shadows the firmware: its assist view has the parts of eq. (2) and
+#: the difference to the firmware's command; the others show their command.
+SHADOW = "paper"
 
 
 class RerunSink(Sink):
@@ -435,7 +438,9 @@ class RerunSink(Sink):
                 _lines(bp.assist(name), [f"command ({name})", f"mass comp. ({name})",
                                          f"gravity comp. ({name})", f"friction comp. ({name})",
                                          f"{name} − firmware"],
-                       [c1, (235, 120, 120), (120, 150, 235), (100, 200, 120), (170, 60, 200)]),
+                       [c1, (235, 120, 120), (120, 150, 235), (100, 200, 120), (170, 60, 200)])
+                if name == SHADOW else
+                _lines(bp.assist(name), [f"command ({name})"], [c1]),
             ]
         for name, st in block.status.items():
             key = f"status:{name}"
@@ -502,9 +507,13 @@ class RerunSink(Sink):
                 scalars(bp.attitude(name), deg(e.roll_rad), deg(e.pitch_rad))
                 scalars(bp.yaw_rate(name), deg(e.yaw_rate_radps))
                 scalars(bp.motion(name), e.accel_mps2, e.speed_mps)
-                diff = a.motor_force_N - s.fw_motor_force_N if sends_force else np.full(n, np.nan)
-                scalars(bp.assist(name), a.motor_force_N, a.mass_N, a.gravity_N, a.friction_N,
-                        diff)
+                if name == SHADOW:  # the firmware's shadow: its parts and the difference
+                    diff = (a.motor_force_N - s.fw_motor_force_N if sends_force
+                            else np.full(n, np.nan))
+                    scalars(bp.assist(name), a.motor_force_N, a.mass_N, a.gravity_N,
+                            a.friction_N, diff)
+                else:
+                    scalars(bp.assist(name), a.motor_force_N)
             scalars(bp.MOTION_WHEEL, s.wheel_speed_mps)
             if sends_force:
                 scalars(bp.ASSIST_FIRMWARE, s.fw_motor_force_N)

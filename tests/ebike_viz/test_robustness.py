@@ -158,10 +158,6 @@ def test_simulate_force_replaces_both_files(tmp_path, capsys):
     assert f"wrote {out}" in stdout
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "waits for atomic writes in ebike_viz/sim/outputs.py and sim/truth.py (not part of this "
-    "change): simulate writes the truth CSV and the recording in place, so a disk that fills "
-    "leaves a partial truth file"))
 def test_simulate_onto_a_full_disk_leaves_no_partial_file(tmp_path):
     out = tmp_path / "t.mcap"
     result = run("simulate", "--duration", "5", "--out", out, max_bytes=20_000)
@@ -257,10 +253,6 @@ def test_a_recording_folder_that_cannot_be_written_is_one_line_and_leaves_no_fil
     assert list(folder.iterdir()) == []  # no 0-byte ride file
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "waits for the recorder hardening (firmware_bridge/recording.py, transport.py): the "
-    "recording's flush thread logs every failed flush and the reader thread logs the stop, "
-    "beside the app's own line, so the user reads it more than once"))
 def test_a_live_recording_that_outgrows_the_disk_says_so_once_and_stays_readable(tmp_path):
     folder = tmp_path / "rec"
     result = run("live", "--simulate", "paper", "--no-viewer", "--duration", "3",
@@ -542,9 +534,6 @@ def test_say_and_the_summary_escape_what_they_print(capsys):
     assert err.count("\n") == 1
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "waits for firmware_bridge/summary.py (the other half of issue 9): the inspect table prints "
-    "the device name and LOG text as they came"))
 def test_inspect_table_escapes_device_text(hostile_capture, capsys):
     code, out, err = cli(capsys, "inspect", hostile_capture)
     assert code == 0, err
