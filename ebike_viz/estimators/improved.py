@@ -21,8 +21,11 @@ estimator is built, not when this module is (the registry imports it).
 
 from __future__ import annotations
 
+import logging
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -39,6 +42,16 @@ from firmware_bridge.columns import column
 from firmware_bridge.messages import Status
 
 CALIBRATION_STATES = ("calibrating", "calibrated", "given")
+log = logging.getLogger(__name__)
+
+
+def _compiled_before() -> bool:
+    """Does numba's on-disk cache hold the kernel already (beside it or in NUMBA_CACHE_DIR)?"""
+    here = Path(__file__).with_name("__pycache__")
+    folders = [here]
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        folders.append(Path(os.environ["NUMBA_CACHE_DIR"]))
+    return any(any(f.rglob("_improved_kernel.run-*.nbi")) for f in folders if f.is_dir())
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +112,9 @@ class Calibration:
 
 
 def _kernel():  # the numba module, imported on first use
+    if not _compiled_before():
+        log.warning("compiling the improved estimator for this machine (once, about 10 s; "
+                    "later runs load it from numba's cache)")
     from ebike_viz.estimators import _improved_kernel
 
     return _improved_kernel
