@@ -112,7 +112,9 @@ class Calibration:
 
 
 def _kernel():  # the numba module, imported on first use
-    if not _compiled_before():
+    import sys
+
+    if "ebike_viz.estimators._improved_kernel" not in sys.modules and not _compiled_before():
         log.warning("compiling the improved estimator for this machine (once, about 10 s; "
                     "later runs load it from numba's cache)")
     from ebike_viz.estimators import _improved_kernel
