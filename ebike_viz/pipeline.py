@@ -134,7 +134,7 @@ class _Guarded:
                 self.sink.abort()
         label = self.sink.label or self.sink.name or type(self.sink).__name__
         message = f"{label} {what}: {exc}"
-        log.error(message)
+        log.info(message)  # the summary and the CLI say it to the user
         self.summary.notes.append(message)
         self.summary.failed_outputs.append(label)
 

@@ -239,9 +239,13 @@ class _Output:
     def _finish(self) -> None:
         self._send_pending()
         try:
-            self.rec.flush(timeout_sec=3.0)
+            self.rec.flush(timeout_sec=3.0 if self.drops else 120.0)
         except Exception as exc:
-            self._say(f"the {self.name} did not receive everything: {str(exc).splitlines()[0]}")
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            if self.drops:  # a viewer: say so and go on
+                self._say(f"the {self.name} did not receive everything: {why}")
+            else:  # a file: it is incomplete, the sink must not put it in place
+                self.error = f"the file could not be finished ({why})"
         self.rec.disconnect()
 
     def _drain(self) -> None:
@@ -383,9 +387,11 @@ class RerunSink(Sink):
         self.outputs_ = []
         if self._pending is not None and not self._pending.done:
             failed = [o.error for o in self._file_outputs if o.error]
+            if not failed and not _has_rrd_footer(self._pending.temp):
+                failed = ["the file ends before its footer (the disk is full?)"]
             if failed:
                 self._pending.discard()
-                raise OSError(f"cannot write {self.save_path}: {failed[0]}")
+                raise OSError(f"cannot write {self.save_path}: {failed[0]}; no .rrd was written")
             self._pending.commit()
 
     def abort(self) -> None:
@@ -709,6 +715,22 @@ def check_viewer_url(url: str) -> str:
         raise UsageError(f"--connect {url!r} names no port; write it like "
                          f"{viewer_url(DEFAULT_VIEWER_PORT)}")
     return url
+
+
+#: How a complete .rrd file ends (the SDK writes this footer when the file is finished).
+RRD_FOOTER_MAGIC = b"RRF2FOOT"
+
+
+def _has_rrd_footer(path: Path) -> bool:
+    """Did the SDK finish the file?  (It does not report a failed write of its own.)"""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, 2)
+            size = f.tell()
+            f.seek(max(0, size - 64))
+            return RRD_FOOTER_MAGIC in f.read()
+    except OSError:
+        return False
 
 
 def _lines(entity: str, names: list[str], colors: list[tuple[int, int, int]]) -> Command:

@@ -216,6 +216,19 @@ def test_csv_onto_a_full_disk_is_an_error_and_leaves_no_file(tmp_path, ride):
     no_part_files(tmp_path)
 
 
+def test_rrd_onto_a_full_disk_is_an_error_and_leaves_no_file(tmp_path, ride):
+    """The Rerun SDK does not report a failed write itself: the sink checks the file's end."""
+    rrd = tmp_path / "new.rrd"
+    result = run("replay", ride, "--fast", "--no-viewer", "--save", rrd, "--estimators", "paper",
+                 max_bytes=60_000)
+    assert result.returncode == 1
+    assert "Traceback" not in result.stderr
+    assert "wrote" not in result.stdout and "no .rrd was written" in result.stdout
+    assert result.stderr.strip().splitlines()[-1].startswith("ebike-viz: error: Rerun file")
+    assert not rrd.exists()
+    no_part_files(tmp_path)
+
+
 def test_csv_to_dev_full_is_refused(ride, capsys):
     if not Path("/dev/full").exists():
         pytest.skip("no /dev/full on this system")
