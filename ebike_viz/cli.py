@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
+from ebike_viz.defaults import DEFAULT_VIEWER_PORT
 from ebike_viz.errors import EbikeVizError, UsageError
 from firmware_bridge.chunks import DEFAULT_BAUDRATE
 from firmware_bridge.errors import BridgeError
@@ -33,7 +34,6 @@ log = logging.getLogger("ebike_viz")
 EXIT_OK = 0
 EXIT_INCOMPLETE = 1  # the run ended, but an output or the recording could not be finished
 EXIT_BAD_INPUT = 2
-DEFAULT_VIEWER_PORT = 9876  # = ebike_viz.sinks.base.DEFAULT_VIEWER_PORT (not imported: rerun)
 #: --speed bounds: slower than this is a still picture, faster is --fast.
 MIN_SPEED, MAX_SPEED = 1e-3, 1e4
 

@@ -244,6 +244,7 @@ def recording_metadata(sim: Simulation, scenario: str, faults: list[str] | None)
     return {
         "port": "simulator",
         "baud": "0",
+        "protocol": "ebike-v1",
         "config": r.config.to_toml(),
         "source": "ebike-viz simulate",
         "scenario": str(scenario),

@@ -12,13 +12,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar, Self
 
+from ebike_viz import defaults
 from ebike_viz.errors import OutputError
 from ebike_viz.ride import RideBlock
 
 log = logging.getLogger(__name__)
 
-#: Port of the viewer that ``live`` spawns (Rerun's own default).
-DEFAULT_VIEWER_PORT = 9876
+DEFAULT_VIEWER_PORT = defaults.DEFAULT_VIEWER_PORT
 
 
 def _warn(text: str) -> None:
