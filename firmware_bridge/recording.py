@@ -83,7 +83,7 @@ FORMAT = "ebike-viz-recording/1"
 #: Default flush + fsync period of the writer (the guarantee is "at least once a second").
 FLUSH_INTERVAL_S = 0.5
 #: File (or stream) bytes per :class:`Block` when reading.
-BLOCK_BYTES = 2 << 20
+BLOCK_BYTES = 1 << 19
 #: Most reads per :class:`Block` (a chunk of tiny messages must not make one huge block).
 BLOCK_READS = 1 << 16
 #: A record other than a message or chunk claiming more than this is damage, not data.

@@ -22,6 +22,7 @@ from firmware_bridge.chunks import RawChunk
 from firmware_bridge.decoders.ebike_v1 import EbikeV1Decoder
 from firmware_bridge.errors import RecordingError
 from firmware_bridge.recording import (
+    BLOCK_BYTES,
     EVENTS_TOPIC,
     METADATA_NAME,
     RAW_TOPIC,
@@ -294,8 +295,8 @@ def test_raw_capture_is_read_in_bounded_blocks(tmp_path: Path, make_frames: Call
     source = open_source(path)
     assert source.kind == "raw" and source.size_bytes == len(data) and source.integrity is Integrity.CLEAN
     blocks = list(source.iter_blocks())
-    assert len(blocks) == 4 and all(len(b.chunks) == 1 for b in blocks)
-    assert all(b.end_offset - b.start_offset <= 2 << 20 for b in blocks)
+    assert len(blocks) == -(-len(data) // BLOCK_BYTES) and all(len(b.chunks) == 1 for b in blocks)
+    assert all(b.end_offset - b.start_offset <= BLOCK_BYTES for b in blocks)
     assert all(c.host_mono_ns == -1 and c.host_wall_ns == -1 for b in blocks for c in b.chunks)
     assert b"".join(c.data for b in blocks for c in b.chunks) == data
     assert source.events() == [] and source.metadata == {}
