@@ -108,7 +108,12 @@ class Counters(Protocol):
 
 
 class Poller(Protocol):
-    """The write path of a polling protocol; the transport's reader thread drives it."""
+    """The write path of a polling protocol; the transport's reader thread drives it.
+
+    A poller may also have a ``wake_s`` attribute (float, s): the longest the
+    reader may wait for bytes, or pause between reads, before it calls
+    ``requests`` again (a 50 Hz poller cannot wait for a 50 ms read timeout).
+    """
 
     def requests(self, now_ns: int) -> bytes:
         """Bytes to send to the device now (b"" for nothing)."""
@@ -180,18 +185,37 @@ def make_decoder(name: str | None = None, *, mount: Mount | str | None = None,
     """Build the decoder of protocol ``name`` (default :data:`DEFAULT_PROTOCOL`).
 
     ``mount``: how the IMU sits on the bike; ``poll``: enable the write path of a
-    protocol that polls (ignored by read-only protocols).
+    protocol that polls (ignored by read-only protocols).  Further ``options``
+    (e.g. ``poll_rate_hz``) go to the decoders that declare them; None means
+    "the decoder's default".
     """
     _load_builtins()
     name = name or DEFAULT_PROTOCOL
     if name not in _REGISTRY:
         raise UnknownProtocolError(
             f"unknown protocol {name!r}; known: {', '.join(sorted(_REGISTRY))}")
-    return _REGISTRY[name](mount=mount, poll=poll, **options)
+    factory = _REGISTRY[name]
+    return factory(mount=mount, poll=poll, **_accepted(factory, options))
+
+
+def _accepted(factory: DecoderFactory, options: dict[str, Any]) -> dict[str, Any]:
+    """The options ``factory`` takes: session options (e.g. ``poll_rate_hz``) are offered to
+    every decoder, and one that has no use for an option does not declare it."""
+    import inspect
+
+    try:
+        params = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return options
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+        return options
+    names = {p.name for p in params}
+    return {k: v for k, v in options.items() if k in names and v is not None}
 
 
 def _load_builtins() -> None:
-    import firmware_bridge.decoders.ebike_v1  # noqa: F401  (registers "ebike-v1")
+    # the built-in protocols register themselves: "ebike-v1", "vesc"
+    from firmware_bridge.decoders import ebike_v1, vesc  # noqa: F401
 
     for ep in importlib_metadata.entry_points(group=ENTRY_POINT_GROUP):
         if ep.name not in _REGISTRY:

@@ -1,0 +1,373 @@
+"""Protocol ``vesc``: a VESC motor controller over USB or UART, read-only (docs/vesc.md).
+
+Two ways the samples come:
+
+* **Polling** (any VESC): :class:`VescPoller` asks for GET_IMU_DATA and
+  GET_VALUES_SETUP_SELECTIVE at ``poll_rate_hz`` (default 50), with one
+  request of each kind outstanding at a time and a 1 s timeout; a reply that
+  never comes is counted (``reply_timeouts``, also ``lost_frames``).  Replies
+  carry no timestamp, so a sample's time is the host receive time of the read
+  that completed the reply.
+* **Push** (our LispBM script ``firmware/vesc/ebike_push.lisp``): CUSTOM_APP_DATA
+  packets stamped with the controller's clock.  When they arrive the poller
+  stops polling for samples, and sample times follow the controller's clock
+  (anchored at the host time of the first push packet).
+
+The poller writes only the read-only requests of
+:data:`~firmware_bridge.vesc.commands.READ_ONLY_REQUESTS`; never ALIVE, a SET_*
+or any motor command.  The decoder is pure: bytes in, :class:`Telemetry` out.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from firmware_bridge.decoders import DeviceInfo, Poller, Series, Telemetry, register_decoder
+from firmware_bridge.samples import DEFAULT_MOUNT, EstimateSamples, Mount, SensorSamples
+from firmware_bridge.vesc import commands as cmd
+from firmware_bridge.vesc.attitude import bike_roll_pitch
+from firmware_bridge.vesc.commands import Command
+from firmware_bridge.vesc.packet import PacketParser, encode_packet
+
+PROTOCOL = "vesc"
+DEFAULT_POLL_RATE_HZ = 50.0
+MAX_POLL_RATE_HZ = 1000.0
+REPLY_TIMEOUT_S = 1.0
+#: Ask for FW_VERSION again this often until it is answered (the device name, the firmware).
+FW_VERSION_RETRY_S = 2.0
+
+_DEG = np.pi / 180.0
+_SETUP_REPLIES = (Command.GET_VALUES_SETUP, Command.GET_VALUES_SETUP_SELECTIVE)
+_VALUES_REPLIES = (Command.GET_VALUES, Command.GET_VALUES_SELECTIVE)
+#: Series columns taken from GET_VALUES(_SETUP): reply field → column
+_MOTOR_COLUMNS = {"current_A": "current_A", "current_motor_A": "current_A",
+                  "current_in_A": "current_in_A", "duty": "duty", "v_in_V": "v_in_V",
+                  "temp_fet_C": "temp_fet_C", "temp_motor_C": "temp_motor_C"}
+
+
+@dataclass(slots=True)
+class VescCounters:
+    """Running totals of a VESC session (the poller adds the requests and timeouts)."""
+
+    bytes_seen: int = 0
+    packets: int = 0
+    imu_replies: int = 0
+    setup_replies: int = 0
+    values_replies: int = 0
+    fw_version_replies: int = 0
+    push_samples: int = 0
+    other_packets: int = 0  # good packets of commands we do not use
+    bad_crc: int = 0
+    bad_length: int = 0
+    bad_end: int = 0
+    bad_payload: int = 0  # a good packet whose reply is too short for its mask
+    skipped_bytes: int = 0
+    requests_sent: int = 0
+    reply_timeouts: int = 0  # requests whose reply did not come within 1 s
+    pending_bytes: int = 0
+
+    @property
+    def good_frames(self) -> int:
+        return self.packets - self.bad_payload
+
+    @property
+    def bad_frames(self) -> int:
+        return self.bad_crc + self.bad_length + self.bad_end + self.bad_payload
+
+    @property
+    def lost_frames(self) -> int:
+        return self.reply_timeouts
+
+    def as_dict(self) -> dict[str, int]:
+        out = {name: getattr(self, name) for name in self.__slots__}
+        out.update(good_frames=self.good_frames, bad_frames=self.bad_frames,
+                   lost_frames=self.lost_frames)
+        return out
+
+
+class _Shared:
+    """What the decoder (pipeline thread) and the poller (reader thread) both see."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.push_seen = False  # push packets arrived: stop polling for samples
+        self.timeouts_taken = 0  # timeouts already attributed to samples
+
+
+class VescPoller:
+    """The write path: which requests to send now, given the replies seen so far.
+
+    Driven by the transport's reader thread: ``on_read`` after every read,
+    then ``requests(now_ns)`` → the bytes to write.
+    """
+
+    def __init__(self, counters: VescCounters, shared: _Shared, *,
+                 rate_hz: float = DEFAULT_POLL_RATE_HZ, timeout_s: float = REPLY_TIMEOUT_S
+                 ) -> None:
+        if not 0 < rate_hz <= MAX_POLL_RATE_HZ:
+            raise ValueError(f"VESC poll rate {rate_hz:g} Hz is not in (0, {MAX_POLL_RATE_HZ:g}]")
+        self.counters = counters
+        self.shared = shared
+        self.period_ns = int(1e9 / rate_hz)
+        #: the transport's reader asks for requests at least this often (docs: Poller.wake_s)
+        self.wake_s = min(0.002, 0.25 / rate_hz)
+        self.timeout_ns = int(timeout_s * 1e9)
+        self._parser = PacketParser()
+        # kind → host time the outstanding request was sent (absent: none outstanding)
+        self._outstanding: dict[str, int] = {}
+        self._next_ns: dict[str, int] = {}
+        self._fw_known = False
+
+    _KIND: ClassVar[dict[int, str]] = {Command.GET_IMU_DATA: "imu", Command.GET_VALUES_SETUP: "setup",
+             Command.GET_VALUES_SETUP_SELECTIVE: "setup", Command.FW_VERSION: "fw"}
+
+    def on_read(self, data: bytes, now_ns: int) -> None:
+        for payload, _end in self._parser.feed(data):
+            kind = self._KIND.get(payload[0]) if payload else None
+            if kind is not None:
+                self._outstanding.pop(kind, None)
+                if kind == "fw":
+                    self._fw_known = True
+            elif (payload and payload[0] == Command.CUSTOM_APP_DATA
+                  and cmd.decode_push(payload) is not None):
+                self.shared.push_seen = True
+
+    def requests(self, now_ns: int) -> bytes:
+        out = b""
+        for kind, sent in list(self._outstanding.items()):
+            if now_ns - sent >= self.timeout_ns:
+                del self._outstanding[kind]
+                if kind != "fw":  # the version is asked again later; samples are what is lost
+                    self.counters.reply_timeouts += 1
+        if not self._fw_known and "fw" not in self._outstanding and self._due("fw", now_ns,
+                                                                             FW_VERSION_RETRY_S):
+            out += self._send("fw", cmd.request_fw_version(), now_ns)
+        if self.shared.push_seen:
+            return out  # the script streams the samples: polling would only add traffic
+        if "imu" not in self._outstanding and self._due("imu", now_ns):
+            out += self._send("imu", cmd.request_imu(), now_ns)
+        if "setup" not in self._outstanding and self._due("setup", now_ns):
+            out += self._send("setup", cmd.request_setup(cmd.SETUP_MASK), now_ns)
+        return out
+
+    def _due(self, kind: str, now_ns: int, every_s: float | None = None) -> bool:
+        period = self.period_ns if every_s is None else int(every_s * 1e9)
+        nxt = self._next_ns.get(kind)
+        if nxt is not None and now_ns < nxt:
+            return False
+        # the next slot on the grid; after a stall, restart from now (no burst to catch up)
+        self._next_ns[kind] = nxt + period if nxt is not None and now_ns - nxt < period \
+            else now_ns + period
+        return True
+
+    def _send(self, kind: str, payload: bytes, now_ns: int) -> bytes:
+        assert payload[0] in cmd.READ_ONLY_REQUESTS  # the whitelist, enforced where it is written
+        self._outstanding[kind] = now_ns
+        self.counters.requests_sent += 1
+        return encode_packet(payload)
+
+
+@register_decoder(PROTOCOL)
+class VescDecoder:
+    """Protocol ``vesc``: VESC packets → SI telemetry in the bike frame (a :class:`Decoder`).
+
+    ``mount``: the IMU's rotation on the bike (a VESC board sits any way round);
+    ``poll``: enable the write path; ``poll_rate_hz``: request rate when polling.
+    """
+
+    protocol = PROTOCOL
+
+    def __init__(self, *, mount: Mount | str | None = None, poll: bool = False,
+                 poll_rate_hz: float = DEFAULT_POLL_RATE_HZ) -> None:
+        mount = DEFAULT_MOUNT if mount is None else mount
+        self.mount = mount if isinstance(mount, Mount) else Mount.parse(mount)
+        self.device = DeviceInfo(device_name="VESC", sends_motor_force=False)
+        self._counters = VescCounters()
+        self._shared = _Shared()
+        self._parser = PacketParser()
+        self.poll_rate_hz = float(poll_rate_hz)
+        self._poller = (VescPoller(self._counters, self._shared, rate_hz=self.poll_rate_hz)
+                        if poll else None)
+        self._speed_mps = 0.0  # the latest wheel speed (GET_VALUES_SETUP or push)
+        self._seq = 0
+        self._last_imu_ns: int | None = None
+        self._bad_taken = 0
+        self._push_anchor: tuple[int, int] | None = None  # (host ns, unwrapped ticks)
+        self._push_last_raw: int | None = None
+        self._push_wraps = 0
+        self.fw_version: cmd.FwVersion | None = None
+
+    @property
+    def counters(self) -> VescCounters:
+        return self._counters
+
+    @property
+    def pending_bytes(self) -> int:
+        return self._parser.pending_bytes
+
+    def poller(self) -> Poller | None:
+        return self._poller
+
+    def feed(self, data: bytes, host_ns: int = -1) -> Telemetry:
+        return self.feed_chunks([data], [host_ns])
+
+    def feed_chunks(self, chunks: Sequence[bytes], host_ns: Sequence[int] | np.ndarray
+                    ) -> Telemetry:
+        rows = _Rows()
+        for data, host in zip(chunks, np.asarray(host_ns, np.int64).tolist(), strict=True):
+            for payload, _end in self._parser.feed(data):
+                self._packet(payload, int(host), rows)
+        self._sync_counters()
+        return rows.telemetry(self.poll_rate_hz)
+
+    def flush(self) -> int:
+        size = self._parser.flush()
+        self._sync_counters()
+        return size
+
+    # -- internals ------------------------------------------------------------------------
+
+    def _sync_counters(self) -> None:
+        p, c = self._parser.counters, self._counters
+        c.bytes_seen, c.packets = p.bytes_seen, p.packets
+        c.bad_crc, c.bad_length, c.bad_end, c.skipped_bytes = (
+            p.bad_crc, p.bad_length, p.bad_end, p.skipped_bytes)
+        c.pending_bytes = self._parser.pending_bytes
+
+    def _packet(self, payload: bytes, host_ns: int, rows: _Rows) -> None:
+        c = self._counters
+        kind = payload[0]
+        if kind == Command.GET_IMU_DATA:
+            imu = cmd.decode_imu(payload)
+            if imu is None or not {"acc_x_g", "gyro_x_dps"} <= imu.keys():
+                c.bad_payload += 1
+                return
+            c.imu_replies += 1
+            if self._shared.push_seen:
+                return  # a reply to a request sent before the push stream took over
+            rpy = tuple(imu.get(k, np.nan) for k in ("roll_rad", "pitch_rad", "yaw_rad"))
+            self._sample(host_ns, host_ns, (imu["acc_x_g"], imu["acc_y_g"], imu["acc_z_g"]),
+                         (imu["gyro_x_dps"], imu["gyro_y_dps"], imu["gyro_z_dps"]), rpy, rows)
+        elif kind in _SETUP_REPLIES or kind in _VALUES_REPLIES:
+            values = cmd.decode_setup(payload) if kind in _SETUP_REPLIES else cmd.decode_values(payload)
+            if values is None:
+                c.bad_payload += 1
+                return
+            if kind in _SETUP_REPLIES:
+                c.setup_replies += 1
+                if "speed_mps" in values and not self._shared.push_seen:
+                    self._speed_mps = values["speed_mps"]
+            else:
+                c.values_replies += 1
+            rows.motor_t.append(host_ns)
+            rows.motor.append({col: values[f] for f, col in _MOTOR_COLUMNS.items() if f in values})
+        elif kind == Command.FW_VERSION:
+            fw = cmd.decode_fw_version(payload)
+            if fw is None:
+                c.bad_payload += 1
+                return
+            c.fw_version_replies += 1
+            self.fw_version = fw
+            self.device = DeviceInfo(firmware_version=fw.text, device_name=fw.hw_name or "VESC",
+                                     sends_estimate=True, sends_motor_force=False)
+        elif kind == Command.CUSTOM_APP_DATA and (push := cmd.decode_push(payload)) is not None:
+            c.push_samples += 1
+            self._shared.push_seen = True
+            self._speed_mps = push.speed_mps
+            self._sample(self._push_time_ns(push, host_ns), host_ns, push.acc_g, push.gyro_dps,
+                         push.rpy_rad, rows)
+        else:
+            c.other_packets += 1
+
+    def _push_time_ns(self, push: cmd.PushSample, host_ns: int) -> int:
+        """The controller's clock, unwrapped, on the host's time axis (anchored once)."""
+        raw = push.ticks
+        if self._push_last_raw is not None and raw < self._push_last_raw - (1 << 31):
+            self._push_wraps += 1
+        self._push_last_raw = raw
+        ticks = raw + (self._push_wraps << 32)
+        if self._push_anchor is None:
+            self._push_anchor = (host_ns, ticks)
+        host0, ticks0 = self._push_anchor
+        return host0 + (ticks - ticks0) * 1_000_000_000 // push.tick_hz
+
+    def _sample(self, time_ns: int, host_ns: int, acc_g: Sequence[float],
+                gyro_dps: Sequence[float], rpy: Sequence[float], rows: _Rows) -> None:
+        c = self._counters
+        lost = c.reply_timeouts - self._shared.timeouts_taken
+        self._shared.timeouts_taken = c.reply_timeouts
+        bad = self._parser.counters.bad_crc + self._parser.counters.bad_length \
+            + self._parser.counters.bad_end + c.bad_payload
+        rows.t.append(time_ns)
+        rows.host.append(host_ns)
+        rows.acc.append(acc_g)
+        rows.gyro.append(gyro_dps)
+        rows.rpy.append(rpy)
+        rows.speed.append(self._speed_mps)
+        rows.seq.append(self._seq)
+        rows.lost.append(lost)
+        rows.bad.append(bad - self._bad_taken)
+        self._bad_taken = bad
+        self._seq += 1
+        rows.interval_ms.append(np.nan if self._last_imu_ns is None
+                                else (time_ns - self._last_imu_ns) * 1e-6)
+        self._last_imu_ns = time_ns
+        rows.mount = self.mount
+
+
+class _Rows:
+    """Samples of one feed, gathered row by row (tens of packets per read at most)."""
+
+    def __init__(self) -> None:
+        self.t: list[int] = []
+        self.host: list[int] = []
+        self.acc: list[Sequence[float]] = []
+        self.gyro: list[Sequence[float]] = []
+        self.rpy: list[Sequence[float]] = []
+        self.speed: list[float] = []
+        self.seq: list[int] = []
+        self.lost: list[int] = []
+        self.bad: list[int] = []
+        self.interval_ms: list[float] = []
+        self.motor_t: list[int] = []
+        self.motor: list[dict[str, float]] = []
+        self.mount: Mount | None = None
+
+    def telemetry(self, poll_rate_hz: float) -> Telemetry:
+        series: list[Series] = []
+        if self.motor:
+            names = sorted({k for row in self.motor for k in row})
+            series.append(Series("motor", np.asarray(self.motor_t, np.int64), {
+                n: np.array([row.get(n, np.nan) for row in self.motor]) for n in names}))
+        if not self.t:
+            return Telemetry(SensorSamples.empty(), EstimateSamples.empty(), series=tuple(series))
+        assert self.mount is not None
+        n = len(self.t)
+        t = np.asarray(self.t, np.int64)
+        acc = self.mount.to_bike(np.asarray(self.acc, float) * cmd.G_MPS2)
+        gyro = self.mount.to_bike(np.asarray(self.gyro, float) * _DEG)
+        samples = SensorSamples(
+            time_ns=t, segment=np.zeros(n, np.int32), seq=np.asarray(self.seq, np.int64),
+            accel_mps2=acc, gyro_radps=gyro, wheel_speed_mps=np.asarray(self.speed, float),
+            wheel_ticks=np.zeros(n, np.int64), fw_motor_force_N=np.full(n, np.nan),
+            status=np.zeros(n, np.uint8), host_ns=np.asarray(self.host, np.int64),
+            lost_before=np.asarray(self.lost, np.int64), bad_before=np.asarray(self.bad, np.int64),
+        )
+        roll, pitch = bike_roll_pitch(np.asarray(self.rpy, float), self.mount.bike_from_chip)
+        nan = np.full(n, np.nan)
+        estimates = EstimateSamples(
+            time_ns=t, g_s_mps2=np.full((n, 3), np.nan), a_lpf_mps2=nan, v_mps=nan.copy(),
+            accel_mps2=nan.copy(), roll_rad=roll, pitch_rad=pitch)
+        interval = np.asarray(self.interval_ms, float)
+        series.append(Series("timing", t, {
+            "interval_ms": interval, "jitter_ms": interval - 1000.0 / poll_rate_hz}))
+        return Telemetry(samples, estimates, series=tuple(series))
+
+
+__all__ = ["DEFAULT_POLL_RATE_HZ", "PROTOCOL", "REPLY_TIMEOUT_S", "VescCounters", "VescDecoder",
+           "VescPoller"]
