@@ -108,23 +108,26 @@ def run_live(
     record_dir: Path | None = None,
     duration_s: float | None = None,
     rate_hz: float = 200,
+    poll_rate_hz: float | None = None,
     seed: int = 0,
     say: Say = _quiet,
     stop: threading.Event | None = None,
 ) -> Summary:
-    """A live session on ``port`` (or the in-process simulator); returns the summary."""
+    """A live session on ``port`` (or the in-process simulator); returns the summary.
+
+    ``poll_rate_hz``: how often a polling protocol asks its device (None: its default)."""
     stop = stop or threading.Event()
     check_outputs(outputs)
     make_estimators(list(estimators), config)
     # the session enables the decoder's write path; a read-only protocol (v1) has none
-    decoder = make_decoder(protocol, mount=config.imu_mount, poll=True)
+    decoder = make_decoder(protocol, mount=config.imu_mount, poll=True, poll_rate_hz=poll_rate_hz)
     sim = None
     source = None
     sinks: list[Sink] = []
     try:
         if simulate is not None:
             sim = SimulatedPort(simulate, config=config, rate_hz=rate_hz, seed=seed,
-                                duration_s=duration_s)
+                                duration_s=duration_s, protocol=protocol)
             port = sim.path
             say(f"simulator streaming scenario {simulate!r} on {port}")
         if port is None:

@@ -15,7 +15,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -241,16 +241,16 @@ class SimulatedPort:
     """The simulator streaming a ride in real time into a pseudo-terminal of this process.
 
     ``live --simulate paper`` reads it through :class:`LiveSource` exactly as a
-    bike's USB port, recording included.
+    bike's USB port, recording included.  ``protocol``: the device the simulator
+    plays (a simulated device registered for that protocol in
+    :func:`ebike_viz.sim.outputs.simulated_device`, else the bike).
     """
 
     def __init__(self, scenario: str, *, config: Config, rate_hz: float = 200, seed: int = 0,
-                 duration_s: float | None = None, faults: list[str] | None = None) -> None:
-        from ebike_viz.sim.command import simulate  # the simulator is only needed here
-        from ebike_viz.sim.outputs import serve_pty
+                 duration_s: float | None = None, faults: list[str] | None = None,
+                 protocol: str = DEFAULT_PROTOCOL) -> None:
+        from ebike_viz.sim.outputs import simulated_device
 
-        sim = simulate(scenario, duration_s=duration_s, rate_hz=rate_hz, seed=seed,
-                       faults=faults, config=config, live=True)
         self._ready = threading.Event()
         self._stop = threading.Event()
         self.path = ""
@@ -258,6 +258,27 @@ class SimulatedPort:
         def ready(path: str) -> None:
             self.path = path
             self._ready.set()
+
+        device = simulated_device(protocol)
+        if device is not None:
+            serve = device(scenario, config=config, seed=seed, duration_s=duration_s,
+                           on_ready=ready, stop=self._stop)
+        else:
+            serve = self._bike(scenario, config=config, rate_hz=rate_hz, seed=seed,
+                               duration_s=duration_s, faults=faults, ready=ready)
+        self.finished = threading.Thread(target=serve, name="simulator", daemon=True)
+        self.finished.start()
+        if not self._ready.wait(30) or not self.path:
+            raise PortError("the simulator could not open a pseudo-terminal")
+
+    def _bike(self, scenario: str, *, config: Config, rate_hz: float, seed: int,
+              duration_s: float | None, faults: list[str] | None,
+              ready: Callable[[str], None]) -> Callable[[], None]:
+        from ebike_viz.sim.command import simulate  # the simulator is only needed here
+        from ebike_viz.sim.outputs import serve_pty
+
+        sim = simulate(scenario, duration_s=duration_s, rate_hz=rate_hz, seed=seed,
+                       faults=faults, config=config, live=True)
 
         def serve() -> None:
             try:
@@ -268,10 +289,7 @@ class SimulatedPort:
                 log.exception("simulator stream failed")
                 self._ready.set()
 
-        self.finished = threading.Thread(target=serve, name="simulator", daemon=True)
-        self.finished.start()
-        if not self._ready.wait(10) or not self.path:
-            raise PortError("the simulator could not open a pseudo-terminal")
+        return serve
 
     def done(self) -> bool:
         return not self.finished.is_alive()

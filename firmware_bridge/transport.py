@@ -334,6 +334,11 @@ class SerialReader:
         self.poller = poller
         self.bytes_written = 0
         self.backoff = backoff
+        # A poller that must be asked more often than a read times out says so (wake_s):
+        # the reader then waits and paces its reads no longer than that.
+        wake_s = getattr(poller, "wake_s", None)
+        if wake_s is not None and wake_s > 0:
+            read_timeout_s, batch_s = min(read_timeout_s, wake_s), min(batch_s, wake_s)
         self.read_timeout_s = read_timeout_s
         self.batch_s = batch_s
         self._on_chunk = on_chunk
