@@ -105,8 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "see README)")
     rec.add_argument("--no-record", action="store_true", help="do not record this session")
     live.add_argument("--duration", type=_seconds, metavar="S", help="stop after S seconds")
-    live.add_argument("--rate", type=_finite, default=200, metavar="HZ",
-                      help="--simulate: sample rate (default 200)")
+    live.add_argument("--rate", type=_finite, metavar="HZ",
+                      help="--simulate: sample rate (default 200); a polling device (--device "
+                           "vesc): requests per second (default 50)")
+    live.add_argument("--device", dest="protocol", choices=["vesc"],
+                      help="vesc: a VESC motor controller, read-only (= --protocol vesc)")
     live.add_argument("--seed", type=_seed, default=0, help="--simulate: random seed")
     _viewer_options(live, live=True)
 
@@ -152,6 +155,11 @@ def build_parser() -> argparse.ArgumentParser:
                           help="truth CSV path (default: beside --out)")
     simulate.add_argument("--force", action="store_true",
                           help="replace --out and --truth files that already exist")
+    simulate.add_argument("--device", choices=["bike", "vesc"], default="bike",
+                          help="vesc: play a VESC motor controller that answers requests "
+                               "(--pty or --tcp; docs/vesc.md)")
+    simulate.add_argument("--push", action="store_true",
+                          help="--device vesc: stream like firmware/vesc/ebike_push.lisp")
 
     calibrate = sub.add_parser(
         "calibrate", parents=[common], help="measure the IMU mount and gyro bias",
@@ -329,8 +337,8 @@ def cmd_live(args: argparse.Namespace, config: Config, stop: threading.Event) ->
         port=args.port, simulate=args.simulate, baud=args.baud, config=config,
         outputs=_outputs(args), estimators=_estimators(args),
         protocol=args.protocol or "ebike-v1", record=not args.no_record,
-        record_dir=record_dir, duration_s=args.duration, rate_hz=args.rate, seed=args.seed,
-        say=_say, stop=stop,
+        record_dir=record_dir, duration_s=args.duration, rate_hz=args.rate or 200,
+        poll_rate_hz=args.rate, seed=args.seed, say=_say, stop=stop,
     )
     return _finish(summary)
 
@@ -350,6 +358,13 @@ def cmd_replay(args: argparse.Namespace, config: Config, stop: threading.Event) 
 def cmd_simulate(args: argparse.Namespace, config: Config, stop: threading.Event) -> int:
     from ebike_viz.sim.command import run_simulate
 
+    if args.device == "vesc":
+        from ebike_viz.sim.vesc import run_simulate_vesc
+
+        return run_simulate_vesc(
+            args.scenario, duration_s=args.duration, seed=args.seed, out=args.out, pty=args.pty,
+            tcp_port=args.tcp, tcp_host=args.host, push=args.push, push_rate_hz=args.rate,
+            config=config, truth=args.truth, force=args.force, stop=stop)
     return run_simulate(
         args.scenario, duration_s=args.duration, rate_hz=args.rate, seed=args.seed,
         out=args.out, pty=args.pty, tcp_port=args.tcp, tcp_host=args.host, faults=args.faults,

@@ -5,6 +5,8 @@ File layout (docs/recording.md has the details)::
     magic, Header
     Schema/Channel "/events"           JSON, one message per link event or note
     Channel "/serial/raw"              application/octet-stream, one message per read
+    Channel "/serial/tx"               the same, one message per write (polling protocols
+                                       only, registered at the first write)
     Metadata "ebike-viz.session"       port, baud, app_version, config, start times
     Message ...                        log_time = host wall ns, publish_time = host monotonic ns
     DataEnd, summary, Footer, magic    only after a clean close
@@ -62,6 +64,8 @@ log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 RAW_TOPIC = "/serial/raw"
+#: What the host wrote to the device (polling protocols); a v1 recording has no such channel.
+TX_TOPIC = "/serial/tx"
 RAW_ENCODING = "application/octet-stream"
 EVENTS_TOPIC = "/events"
 EVENTS_ENCODING = "json"
@@ -377,6 +381,9 @@ class RecordingWriter:
             EVENTS_SCHEMA_NAME, "jsonschema", json.dumps(EVENTS_SCHEMA).encode()
         )
         self._events_channel = self._mcap.register_channel(EVENTS_TOPIC, EVENTS_ENCODING, schema_id)
+        self._tx_channel: int | None = None
+        self.tx_messages = 0
+        self.tx_bytes = 0
         self._raw_channel = self._mcap.register_channel(
             RAW_TOPIC,
             RAW_ENCODING,
@@ -422,6 +429,33 @@ class RecordingWriter:
                 self._write_raw_locked(host_mono_ns, host_wall_ns, data)
         if notice is not None:  # outside the lock: logging may be slow
             log.warning("recording %s capped: %s", self.path.name, notice)
+
+    def write_tx(self, host_mono_ns: int, host_wall_ns: int, data: bytes) -> None:
+        """One write to the device (the other direction), with the host clocks of the write.
+
+        Requests are small and paced by the poller; they are not subject to the limits
+        that guard against a flooding peer.
+        """
+        with self._lock:
+            self._check_open()
+            if self.error is not None:
+                return
+            try:
+                if self._tx_channel is None:
+                    self._tx_channel = self._mcap.register_channel(TX_TOPIC, RAW_ENCODING, 0, {
+                        "content": "bytes the host wrote to the device, one message per write",
+                        "log_time": "host wall clock at the write, ns since the Unix epoch",
+                        "publish_time": "host monotonic clock at the write, ns",
+                    })
+                self._mcap.add_message(self._tx_channel, log_time=_u64(host_wall_ns),
+                                       publish_time=_u64(host_mono_ns), data=bytes(data),
+                                       sequence=self.tx_messages & 0xFFFFFFFF)
+            except OSError as exc:
+                self._fail_locked(exc)
+                return
+            self.tx_messages += 1
+            self.tx_bytes += len(data)
+            self._dirty = True
 
     def _write_raw_locked(self, host_mono_ns: int, host_wall_ns: int, data: bytes) -> None:
         if self._capping is not None:
@@ -1594,6 +1628,7 @@ __all__ = [
     "FLUSH_INTERVAL_S",
     "METADATA_NAME",
     "RAW_TOPIC",
+    "TX_TOPIC",
     "Block",
     "Integrity",
     "RecordedEvent",

@@ -327,8 +327,11 @@ class SerialReader:
         read_timeout_s: float = READ_TIMEOUT_S,
         batch_s: float = BATCH_S,
         poller: Poller | None = None,
+        on_write: Callable[[RawChunk], None] | None = None,
     ) -> None:
         self.url = url
+        #: Called with every write (a polling protocol's requests), host times included.
+        self._on_write = on_write
         self.baudrate = baudrate
         #: The write path of a protocol that polls its device (None: read-only, never writes).
         self.poller = poller
@@ -451,6 +454,8 @@ class SerialReader:
             if request:
                 port.write(request)
                 self.bytes_written += len(request)
+                if self._on_write is not None:
+                    self._on_write(RawChunk(now, time.time_ns(), request))
         except (serial.SerialException, OSError) as exc:
             return exc
         return None
@@ -627,6 +632,9 @@ class RawRecorder(Protocol):
 
     def write_event(self, host_wall_ns: int, kind: str, **fields: Any) -> None: ...
 
+    # A recorder may also have write_tx(host_mono_ns, host_wall_ns, data): the writes of a
+    # polling protocol, the other direction of the link (RecordingWriter has it).
+
 
 @dataclass
 class _RecorderState:
@@ -688,6 +696,7 @@ class LiveLink:
             read_timeout_s=read_timeout_s,
             batch_s=batch_s,
             poller=poller,
+            on_write=self._on_write if poller is not None else None,
         )
 
     def start(self) -> None:
@@ -754,6 +763,14 @@ class LiveLink:
             else:
                 self._rec.skipped_bytes += len(chunk.data)
         self.queue.put(chunk)
+
+    def _on_write(self, chunk: RawChunk) -> None:
+        write_tx = getattr(self.recorder, "write_tx", None)
+        if write_tx is not None and self.recording_error is None:
+            try:
+                write_tx(chunk.host_mono_ns, chunk.host_wall_ns, chunk.data)
+            except (OSError, ValueError) as exc:
+                self._recorder_failed(exc)
 
     def _on_event(self, event: LinkEvent) -> None:
         if self.recorder is not None and self.recording_error is None:

@@ -333,3 +333,66 @@ def live_device(scenario: str, *, config: Config, seed: int = 0, duration_s: flo
             on_ready("")
 
     return serve
+
+
+def run_simulate_vesc(
+    scenario: str,
+    *,
+    duration_s: float | None = None,
+    seed: int = 0,
+    out: Path | None = None,
+    pty: bool = False,
+    tcp_port: int | None = None,
+    tcp_host: str = "127.0.0.1",
+    push: bool = False,
+    push_rate_hz: float = PUSH_RATE_HZ,
+    config: Config | None = None,
+    truth: Path | None = None,
+    force: bool = False,
+    stop: threading.Event | None = None,
+    say: Callable[[str], None] | None = None,
+) -> int:
+    """``ebike-viz simulate --device vesc --pty|--tcp PORT [--push]``; returns the exit code."""
+    from ebike_viz.errors import SimulationError
+
+    def print_(text: str) -> None:
+        if say is not None:
+            say(text)
+        else:
+            print(text, flush=True)
+
+    if out is not None:
+        raise SimulationError("--device vesc answers requests on a live port: use --pty or "
+                              "--tcp PORT, and record it with ebike-viz live --device vesc")
+    if pty == (tcp_port is not None):
+        raise SimulationError("choose one output: --pty or --tcp PORT")
+    if not 1 <= push_rate_hz <= 1000:
+        raise SimulationError(f"push rate {push_rate_hz:g} Hz is not in 1–1000")
+    if truth is not None and truth.exists() and not force:
+        raise SimulationError(f"--truth {truth} already exists: choose another name, or pass "
+                              "--force to replace it")
+    ride = VescRide.simulate(scenario, duration_s=duration_s, seed=seed, config=config)
+    emulator = VescEmulator(ride)
+    mode = f"pushing at {push_rate_hz:g} Hz" if push else "answering requests"
+    print_(f"simulated VESC, {ride.duration_s:.1f} s of {scenario!r}, {mode}; the ride starts "
+           "at the first request")
+    if truth is not None:
+        write_vesc_truth(truth, ride)
+        print_(f"truth {truth} (t_s from the first request)")
+
+    def ready(where: str) -> None:
+        print_(f"simulated VESC on {where} — connect with: ebike-viz live --port {where} "
+               "--device vesc")
+
+    try:
+        stats = serve_vesc(emulator, on_ready=ready, stop=stop, push=push,
+                           push_rate_hz=push_rate_hz, link="pty" if pty else "tcp",
+                           tcp_host=tcp_host, tcp_port=tcp_port or 0)
+    except KeyboardInterrupt:
+        print_("stopped")
+        return 0
+    asked = ", ".join(f"{Command(c).name if c in Command._value2member_map_ else c} ×{n}"
+                      for c, n in sorted(stats.requests.items()))
+    print_(f"ride ended: {stats.replies} replies, {stats.push_packets} pushed samples, "
+           f"{stats.bytes_written} bytes sent; requests: {asked or 'none'}")
+    return 0

@@ -83,10 +83,21 @@ class VescCounters:
     def lost_frames(self) -> int:
         return self.reply_timeouts
 
+    @property
+    def frames_seen(self) -> int:
+        return self.packets + self.bad_crc + self.bad_length + self.bad_end
+
     def as_dict(self) -> dict[str, int]:
         out = {name: getattr(self, name) for name in self.__slots__}
         out.update(good_frames=self.good_frames, bad_frames=self.bad_frames,
-                   lost_frames=self.lost_frames)
+                   lost_frames=self.lost_frames, frames_seen=self.frames_seen)
+        # the names `inspect` and the summary use for any protocol (its table is v1's):
+        # a sample is an IMU reply or pushed sample, each with the VESC's attitude; the
+        # FW_VERSION reply is the device's hello
+        samples = self.imu_replies + self.push_samples
+        out.update(sensor=samples, estimate=samples, hello=self.fw_version_replies, log=0,
+                   unknown_type=self.other_packets, bad_cobs=0, bad_version=0,
+                   bad_range=self.bad_payload, duplicate_frames=0, reboots=0, clock_wraps=0)
         return out
 
 
