@@ -310,10 +310,95 @@ def serve_vesc(
 
 
 def write_vesc_truth(path: str | Path, ride: VescRide) -> Path:
-    """The truth CSV of the emulator's ride (on ride time, ``t_s``; for ``evaluate``)."""
-    from ebike_viz.sim.truth import write_truth_csv
+    """The truth CSV of the emulator's ride on ride time ``t_s`` (for ``evaluate``).
 
-    return write_truth_csv(path, ride.ride)
+    It has no ``fw_time_us`` column: a polled VESC's samples are stamped with host
+    times, so ``evaluate`` aligns them on the time since the first sample.
+    """
+    from ebike_viz.errors import SimulationError
+    from ebike_viz.sim.truth import truth_columns
+
+    cols = {k: v for k, v in truth_columns(ride.ride).items() if k not in ("fw_time_us",
+                                                                          "segment")}
+    path = Path(path)
+    try:
+        with path.open("w", encoding="utf-8", newline="") as f:
+            f.write(",".join(cols) + "\n")
+            np.savetxt(f, np.column_stack(list(cols.values())), fmt="%.6f", delimiter=",")
+    except OSError as exc:
+        raise SimulationError(f"cannot write truth file {path}: {exc.strerror or exc}") from None
+    return path
+
+
+@dataclass(frozen=True, slots=True)
+class HostTiming:
+    """A model of when requests leave and replies are read on a desktop host (seconds).
+
+    The reader wakes at most ``wake_s`` late; the OS adds an exponential
+    ``sched_mean_s`` (capped at 5 ms); the VESC answers after ``turnaround_s``
+    plus an exponential ``turnaround_jitter_s``; the bytes take 10 bits each
+    at ``line_baud`` (0: USB CDC, delivered on the next 1 ms USB frame); the
+    reader sleeps up to ``batch_s`` after the first byte before reading the rest.
+    """
+
+    wake_s: float = 0.002
+    sched_mean_s: float = 0.0005
+    turnaround_s: float = 0.0002
+    turnaround_jitter_s: float = 0.0003
+    line_baud: int = 0
+    batch_s: float = 0.002
+
+
+def write_polled_recording(
+    path: str | Path, emulator: VescEmulator, *, rate_hz: float = 50.0, seed: int = 0,
+    timing: HostTiming = HostTiming(), config: Config | None = None,
+) -> Path:
+    """An MCAP recording as a live ``--device vesc`` session at ``rate_hz`` would make it.
+
+    The real :class:`~firmware_bridge.decoders.vesc.VescPoller` decides what to
+    send; the emulator answers at the ride time each request arrives; host times
+    follow ``timing`` (seeded).  Both directions are recorded, protocol ``vesc``.
+    """
+    from firmware_bridge.decoders.vesc import VescCounters, VescPoller, _Shared
+    from firmware_bridge.recording import RecordingWriter
+
+    rng = np.random.default_rng(seed)
+    poller = VescPoller(VescCounters(), _Shared(), rate_hz=rate_hz)
+    parser = PacketParser(max_payload=0xFFFF)
+    path = Path(path)
+    path.unlink(missing_ok=True)
+    meta = {"port": "simulated VESC", "baud": str(timing.line_baud), "protocol": "vesc",
+            "config": (config or Config()).to_toml(), "source": "ebike-viz VESC emulator",
+            "poll_rate_hz": f"{rate_hz:g}", "seed": str(seed)}
+    writer = RecordingWriter(path, metadata=meta)
+    mono0, wall0 = writer.start_mono_ns, writer.start_wall_ns
+    try:
+        now = 0.0
+        busy_until = 0.0  # the line is busy sending earlier replies until then
+        end = emulator.ride.duration_s - 0.05
+        while now < end:
+            request = poller.requests(int(now * 1e9))
+            if request:
+                stamp = mono0 + int(now * 1e9)
+                writer.write_tx(stamp, wall0 + int(now * 1e9), request)
+                replies = b"".join(emulator.answer(p, now) for p, _ in parser.feed(request))
+                if replies:
+                    t = max(now + timing.turnaround_s + rng.exponential(
+                        timing.turnaround_jitter_s), busy_until)
+                    if timing.line_baud:
+                        t += len(replies) * 10 / timing.line_baud
+                    else:
+                        t = np.ceil(t * 1000) / 1000  # the next USB frame
+                    busy_until = t
+                    t += rng.uniform(0, timing.batch_s)
+                    writer.write_raw(mono0 + int(t * 1e9), wall0 + int(t * 1e9), replies)
+                    poller.on_read(replies, int(t * 1e9))
+                    now = max(now, t)
+            now += rng.uniform(0, timing.wake_s) + min(rng.exponential(timing.sched_mean_s),
+                                                       0.005)
+    finally:
+        writer.close()
+    return path
 
 
 def live_device(scenario: str, *, config: Config, seed: int = 0, duration_s: float | None = None,
