@@ -91,50 +91,70 @@ class PacketParser:
         i = 0
         n = len(buf)
         while i < n:
-            start = buf[i]
-            if start == SHORT_START:
-                head = 2
-                if n - i < head:
-                    break
-                length = buf[i + 1]
-                ok_len = 1 <= length <= self.max_payload
-            elif start == LONG_START:
-                head = 3
-                if n - i < head:
-                    break
-                length = (buf[i + 1] << 8) | buf[i + 2]
-                ok_len = 255 <= length <= self.max_payload  # shorter ones use the short form
-            else:
-                # skip to the next possible start byte in one step
+            status, total = self._check(buf, i, n)
+            if status == "skip":
+                # not a start byte: skip to the next possible one in one step
                 j = i + 1
                 while j < n and buf[j] not in (SHORT_START, LONG_START):
                     j += 1
                 c.skipped_bytes += j - i
                 i = j
-                continue
-            if not ok_len:
-                c.bad_length += 1
+            elif status == "more":
+                # A garbage start byte can announce a length that swallows the packets
+                # after it.  If a complete, valid packet starts further on, the
+                # candidate was garbage: resync there instead of waiting.
+                j = self._valid_after(buf, i, n)
+                if j is None:
+                    break
+                c.skipped_bytes += j - i
+                i = j
+            elif status == "ok":
+                c.packets += 1
+                head = 2 if buf[i] == SHORT_START else 3
+                out.append((bytes(buf[i + head:i + total - 3]), self._base + i + total))
+                i += total
+            else:
+                setattr(c, status, getattr(c, status) + 1)
                 i += 1
-                continue
-            total = head + length + 3
-            if n - i < total:
-                break
-            payload = bytes(buf[i + head:i + head + length])
-            crc = (buf[i + head + length] << 8) | buf[i + head + length + 1]
-            if buf[i + total - 1] != END:
-                c.bad_end += 1
-                i += 1
-                continue
-            if crc16(payload) != crc:
-                c.bad_crc += 1
-                i += 1
-                continue
-            c.packets += 1
-            out.append((payload, self._base + i + total))
-            i += total
         del buf[:i]
         self._base += i
         return out
+
+    def _check(self, buf: bytearray, i: int, n: int) -> tuple[str, int]:
+        """What starts at ``buf[i]``: ("ok", size), "more" (incomplete), "skip" (no start
+        byte) or the name of the counter of its damage."""
+        start = buf[i]
+        if start == SHORT_START:
+            head = 2
+            if n - i < head:
+                return "more", 0
+            length = buf[i + 1]
+            ok_len = 1 <= length <= self.max_payload
+        elif start == LONG_START:
+            head = 3
+            if n - i < head:
+                return "more", 0
+            length = (buf[i + 1] << 8) | buf[i + 2]
+            ok_len = 255 <= length <= self.max_payload  # shorter ones use the short form
+        else:
+            return "skip", 0
+        if not ok_len:
+            return "bad_length", 0
+        total = head + length + 3
+        if n - i < total:
+            return "more", total
+        if buf[i + total - 1] != END:
+            return "bad_end", 0
+        crc = (buf[i + head + length] << 8) | buf[i + head + length + 1]
+        if crc16(buf[i + head:i + head + length]) != crc:
+            return "bad_crc", 0
+        return "ok", total
+
+    def _valid_after(self, buf: bytearray, i: int, n: int) -> int | None:
+        for j in range(i + 1, n):
+            if buf[j] in (SHORT_START, LONG_START) and self._check(buf, j, n)[0] == "ok":
+                return j
+        return None
 
     def flush(self) -> int:
         """End of stream: drop an unfinished packet; returns its size."""
