@@ -1,0 +1,189 @@
+"""Whole live sessions against the simulated VESC on a pseudo-terminal (no hardware).
+
+The whitelist test parses every byte the app wrote into packets and checks
+each against the read-only requests; the others cover push mode, replies that
+never come, and a controller that disappears and comes back under another name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import functools
+import threading
+import time
+from collections.abc import Iterator
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from ebike_viz.app import run_live, run_replay
+from ebike_viz.config import Config
+from ebike_viz.sim.vesc import VescEmulator, VescRide, serve_vesc
+from firmware_bridge.recording import RAW_TOPIC, TX_TOPIC
+from firmware_bridge.summary import inspect_path
+from firmware_bridge.vesc.commands import READ_ONLY_REQUESTS, Command
+from firmware_bridge.vesc.packet import split_packets
+
+MOUNT = "+y,-x,+z"
+
+
+@functools.cache
+def ride() -> VescRide:
+    return VescRide.simulate("paper", duration_s=30, seed=2)
+
+
+def config(mount: str = MOUNT) -> Config:
+    c = Config()
+    return dataclasses.replace(c, imu=dataclasses.replace(c.imu, mount=mount))
+
+
+@dataclasses.dataclass
+class Served:
+    path: str
+    emulator: VescEmulator
+    received: bytearray
+    stop: threading.Event
+    thread: threading.Thread
+
+
+@contextlib.contextmanager
+def vesc_on_pty(**options: object) -> Iterator[Served]:
+    push = bool(options.pop("push", False))
+    emulator = VescEmulator(ride(), mount=MOUNT, **options)  # type: ignore[arg-type]
+    received = bytearray()
+    stop = threading.Event()
+    ready = threading.Event()
+    where: list[str] = []
+
+    def on_ready(path: str) -> None:
+        where.append(path)
+        ready.set()
+
+    thread = threading.Thread(target=serve_vesc, args=(emulator,), daemon=True, kwargs=dict(
+        on_ready=on_ready, stop=stop, received=received, push=push))
+    thread.start()
+    assert ready.wait(5)
+    served = Served(where[0], emulator, received, stop, thread)
+    try:
+        yield served
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+
+
+def test_a_live_session_writes_only_read_only_requests_and_records_both_ways(tmp_path):
+    said: list[str] = []
+    with vesc_on_pty() as vesc:
+        summary = run_live(port=vesc.path, protocol="vesc", config=config(), record_dir=tmp_path,
+                           duration_s=4, say=said.append)
+    # every byte written parses into packets, each one a whitelisted request
+    payloads, unframed = split_packets(bytes(vesc.received))
+    assert payloads and unframed == 0
+    assert {p[0] for p in payloads} <= READ_ONLY_REQUESTS
+    assert {p[0] for p in payloads} == {Command.FW_VERSION, Command.GET_IMU_DATA,
+                                        Command.GET_VALUES_SETUP_SELECTIVE}
+    assert Command.ALIVE not in {p[0] for p in payloads}
+    assert summary.protocol == "vesc" and summary.samples > 150 and summary.lost_frames == 0
+    assert summary.estimators == ["paper", "improved"]
+    # both directions, with host times, in the one recording
+    rec = summary.recording
+    assert rec is not None
+    with rec.open("rb") as f:
+        reader = make_reader(f)
+        by_topic: dict[str, list[tuple[int, bytes]]] = {}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            by_topic.setdefault(channel.topic, []).append((message.publish_time, message.data))
+    assert b"".join(d for _, d in by_topic[TX_TOPIC]) == bytes(vesc.received)
+    assert sum(len(d) for _, d in by_topic[RAW_TOPIC]) == vesc.emulator.stats.bytes_written
+    tx_times = [t for t, _ in by_topic[TX_TOPIC]]
+    assert tx_times == sorted(tx_times)
+    info = inspect_path(rec)
+    assert info.metadata["protocol"] == "vesc" and info.counters["sensor"] == summary.samples
+    assert info.device_name == "60_MK6"
+    # the recording replays with the decoder its metadata names, the VESC's attitude included
+    out = tmp_path / "replay.csv"
+    again = run_replay(rec, config=config(), outputs=[("csv", str(out))], speed=None)
+    assert again.samples == summary.samples and again.protocol == "vesc"
+    with out.open() as f:
+        rows = list(csv.DictReader(f))
+    fw_roll = np.array([float(r["fw_roll_deg"]) for r in rows])
+    assert np.isfinite(fw_roll).all()
+    assert all(r["fw_motor_force_N"] == "nan" for r in rows)
+
+
+def test_push_mode_takes_over_from_polling(tmp_path):
+    with vesc_on_pty(push=True) as vesc:
+        summary = run_live(port=vesc.path, protocol="vesc", config=config(), record=False,
+                           duration_s=3)
+    c = summary.counters
+    assert c["push_samples"] > 300 and summary.samples == c["push_samples"]
+    # the first requests go out before the first push packet arrives; then polling stops
+    asked_imu = vesc.emulator.stats.requests.get(Command.GET_IMU_DATA, 0)
+    assert asked_imu <= 3
+    assert summary.sample_rate_hz == pytest.approx(200, rel=0.05)  # the controller's clock
+    payloads, _ = split_packets(bytes(vesc.received))
+    assert {p[0] for p in payloads} <= READ_ONLY_REQUESTS
+
+
+def test_replies_that_never_come_are_link_trouble(tmp_path):
+    said: list[str] = []
+    silent = frozenset({Command.FW_VERSION, Command.GET_IMU_DATA,
+                        Command.GET_VALUES_SETUP_SELECTIVE})
+    with vesc_on_pty(ignore=silent) as vesc:
+        summary = run_live(port=vesc.path, protocol="vesc", config=config(), record=False,
+                           duration_s=3.5, say=said.append)
+    assert summary.samples == 0
+    assert summary.counters["reply_timeouts"] >= 4  # IMU and setup, each at least twice
+    assert any("no data from the link" in s for s in said), said
+    assert vesc.emulator.stats.requests[Command.GET_IMU_DATA] <= 4  # one outstanding at a time
+
+
+def test_a_vesc_that_disappears_comes_back_by_usb_identity(tmp_path, monkeypatch):
+    listing: dict[str, list[str]] = {"ports": []}
+
+    def comports() -> list[SimpleNamespace]:
+        return [SimpleNamespace(device=path, vid=0x0483, pid=0x5740, serial_number="304A3235",
+                                description="ChibiOS/RT Virtual COM Port", manufacturer="STMicro",
+                                location="1-2")
+                for path in listing["ports"]]
+
+    monkeypatch.setattr("serial.tools.list_ports.comports", comports)
+    said: list[str] = []
+    stack = contextlib.ExitStack()
+    first = stack.enter_context(vesc_on_pty())
+    listing["ports"] = [first.path]
+    result: dict[str, object] = {}
+
+    def session() -> None:
+        result["summary"] = run_live(port=first.path, protocol="vesc", config=config(),
+                                     record_dir=tmp_path, duration_s=7, say=said.append)
+
+    runner = threading.Thread(target=session)
+    runner.start()
+    try:
+        time.sleep(2.5)
+        listing["ports"] = []  # unplugged
+        first.stop.set()
+        first.thread.join(5)
+        time.sleep(0.8)
+        second = stack.enter_context(vesc_on_pty())  # plugged back in, under another name
+        listing["ports"] = [second.path]
+        runner.join(20)
+    finally:
+        stack.close()
+    summary = result["summary"]
+    assert summary.outages == 1  # type: ignore[attr-defined]
+    assert first.emulator.stats.replies > 50 and second.emulator.stats.replies > 50
+    assert any("link up" in s for s in said), said
+    assert summary.samples > 150  # type: ignore[attr-defined]
+
+
+def test_live_simulate_plays_a_vesc_with_no_hardware():
+    summary = run_live(port=None, simulate="standstill", protocol="vesc", config=Config(),
+                       record=False, duration_s=3)
+    assert summary.protocol == "vesc" and summary.samples > 100
+    assert summary.counters["imu_replies"] == summary.samples
