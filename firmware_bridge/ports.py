@@ -5,7 +5,9 @@ a user needs to pick a port: the USB-UART bridge chip (from VID:PID), whether
 the port is a *likely bike* (one of the common bridge chips below) and, on
 Linux, the stable ``/dev/serial/by-id/...`` name that points to it.
 :func:`resolve_port` turns ``"auto"`` into one device or explains why it
-cannot; :func:`ports_report` is the table ``ebike-viz ports`` prints.
+cannot; :func:`ports_report` is the table ``ebike-viz ports`` prints.  A port
+with a VESC's USB ID (``firmware_bridge.vesc.probe.VESC_USB_IDS``) is asked
+FW_VERSION, a read-only request, and marked as a VESC only if it answers.
 
 The port source is injectable (any objects with ``ListPortInfo``'s attributes)
 so the logic runs without USB hardware.
@@ -226,10 +228,31 @@ def identity_of(device: str, ports: Sequence[PortInfo] | None = None) -> UsbIden
     return None
 
 
-def ports_report(ports: Sequence[PortInfo] | None = None) -> str:
-    """The port listing as a plain-text table (what ``ebike-viz ports`` prints)."""
+def vesc_ports(ports: Sequence[PortInfo]) -> dict[str, str]:
+    """Ports with a VESC's USB ID that answer FW_VERSION → "VESC <hardware> <firmware>"."""
+    from firmware_bridge.vesc.probe import VESC_USB_IDS, probe_vesc
+
+    found: dict[str, str] = {}
+    for p in ports:
+        if p.vid is None or p.pid is None or (p.vid, p.pid) not in VESC_USB_IDS:
+            continue
+        try:
+            fw = probe_vesc(p.device)
+        except PortError:
+            continue  # busy or not permitted: the listing says nothing more about it
+        if fw is not None:
+            found[p.device] = f"VESC {fw.hw_name} {fw.text}".strip()
+    return found
+
+
+def ports_report(ports: Sequence[PortInfo] | None = None, *, probe: bool = True) -> str:
+    """The port listing as a plain-text table (what ``ebike-viz ports`` prints).
+
+    ``probe``: ask ports with a VESC's USB ID for FW_VERSION (read-only) to confirm them.
+    """
     if ports is None:
         ports = list_ports()
+    vescs = vesc_ports(ports) if probe else {}
     if not ports:
         return (
             "No serial ports found. Check that the bike is powered, the USB cable carries "
@@ -238,10 +261,10 @@ def ports_report(ports: Sequence[PortInfo] | None = None) -> str:
     header = ("", "DEVICE", "VID:PID", "CHIP", "SERIAL", "DESCRIPTION")
     rows = [
         (
-            "*" if p.likely_bike else "",
+            "*" if p.likely_bike else "V" if p.device in vescs else "",
             p.device,
             p.usb_id or "-",
-            p.bridge or "-",
+            vescs.get(p.device) or p.bridge or "-",
             p.serial_number or "-",
             p.description or "-",
         )
@@ -260,6 +283,9 @@ def ports_report(ports: Sequence[PortInfo] | None = None) -> str:
         lines.append("\n* likely bike; several found, pass --port to choose one.")
     else:
         lines.append("\nNo likely bike (no known USB-UART bridge); pass --port to use one anyway.")
+    if vescs:
+        lines.append("V VESC motor controller (answered FW_VERSION): ebike-viz live --port "
+                     f"{next(iter(vescs))} --device vesc")
     return "\n".join(lines)
 
 
