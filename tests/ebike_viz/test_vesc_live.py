@@ -187,3 +187,14 @@ def test_live_simulate_plays_a_vesc_with_no_hardware():
                        record=False, duration_s=3)
     assert summary.protocol == "vesc" and summary.samples > 100
     assert summary.counters["imu_replies"] == summary.samples
+
+
+def test_cli_device_vesc_is_the_protocol_and_rate_its_poll_rate(capsys):
+    from ebike_viz.cli import build_parser, main
+
+    args = build_parser().parse_args(["live", "--port", "/dev/ttyACM0", "--device", "vesc"])
+    assert args.protocol == "vesc" and args.rate is None  # the decoder's default, 50 Hz
+    args = build_parser().parse_args(["live", "--simulate", "paper", "--rate", "100"])
+    assert args.protocol is None and args.rate == 100
+    assert main(["simulate", "--device", "vesc", "--out", "ride.mcap"]) == 2
+    assert "--pty or --tcp" in capsys.readouterr().err
