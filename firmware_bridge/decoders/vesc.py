@@ -42,6 +42,8 @@ REPLY_TIMEOUT_S = 1.0
 FW_VERSION_RETRY_S = 2.0
 
 _DEG = np.pi / 180.0
+#: Weight of each new interval in the running mean that jitter is measured against.
+_JITTER_ALPHA = 0.02
 _SETUP_REPLIES = (Command.GET_VALUES_SETUP, Command.GET_VALUES_SETUP_SELECTIVE)
 _VALUES_REPLIES = (Command.GET_VALUES, Command.GET_VALUES_SELECTIVE)
 #: Series columns taken from GET_VALUES(_SETUP): reply field → column
@@ -207,6 +209,7 @@ class VescDecoder:
         self._speed_mps = 0.0  # the latest wheel speed (GET_VALUES_SETUP or push)
         self._seq = 0
         self._last_imu_ns: int | None = None
+        self._mean_interval_ms: float | None = None  # running mean of the sample interval
         self._bad_taken = 0
         self._push_anchor: tuple[int, int] | None = None  # (host ns, unwrapped ticks)
         self._push_last_raw: int | None = None
@@ -234,7 +237,7 @@ class VescDecoder:
             for payload, _end in self._parser.feed(data):
                 self._packet(payload, int(host), rows)
         self._sync_counters()
-        return rows.telemetry(self.poll_rate_hz)
+        return rows.telemetry(self.mount)
 
     def flush(self) -> int:
         size = self._parser.flush()
@@ -262,7 +265,9 @@ class VescDecoder:
             if self._shared.push_seen:
                 return  # a reply to a request sent before the push stream took over
             rpy = tuple(imu.get(k, np.nan) for k in ("roll_rad", "pitch_rad", "yaw_rad"))
-            self._sample(host_ns, host_ns, (imu["acc_x_g"], imu["acc_y_g"], imu["acc_z_g"]),
+            # without host times (a raw capture) the samples go on the nominal poll grid
+            t_ns = host_ns if host_ns >= 0 else self._seq * int(1e9 / self.poll_rate_hz)
+            self._sample(t_ns, host_ns, (imu["acc_x_g"], imu["acc_y_g"], imu["acc_z_g"]),
                          (imu["gyro_x_dps"], imu["gyro_y_dps"], imu["gyro_z_dps"]), rpy, rows)
         elif kind in _SETUP_REPLIES or kind in _VALUES_REPLIES:
             values = cmd.decode_setup(payload) if kind in _SETUP_REPLIES else cmd.decode_values(payload)
@@ -325,10 +330,17 @@ class VescDecoder:
         rows.bad.append(bad - self._bad_taken)
         self._bad_taken = bad
         self._seq += 1
-        rows.interval_ms.append(np.nan if self._last_imu_ns is None
-                                else (time_ns - self._last_imu_ns) * 1e-6)
+        if self._last_imu_ns is None:
+            rows.interval_ms.append(np.nan)
+            rows.jitter_ms.append(np.nan)
+        else:
+            interval = (time_ns - self._last_imu_ns) * 1e-6
+            if self._mean_interval_ms is None:
+                self._mean_interval_ms = 1000.0 / self.poll_rate_hz
+            rows.interval_ms.append(interval)
+            rows.jitter_ms.append(interval - self._mean_interval_ms)
+            self._mean_interval_ms += _JITTER_ALPHA * (interval - self._mean_interval_ms)
         self._last_imu_ns = time_ns
-        rows.mount = self.mount
 
 
 class _Rows:
@@ -345,11 +357,11 @@ class _Rows:
         self.lost: list[int] = []
         self.bad: list[int] = []
         self.interval_ms: list[float] = []
+        self.jitter_ms: list[float] = []
         self.motor_t: list[int] = []
         self.motor: list[dict[str, float]] = []
-        self.mount: Mount | None = None
 
-    def telemetry(self, poll_rate_hz: float) -> Telemetry:
+    def telemetry(self, mount: Mount) -> Telemetry:
         series: list[Series] = []
         if self.motor:
             names = sorted({k for row in self.motor for k in row})
@@ -357,11 +369,10 @@ class _Rows:
                 n: np.array([row.get(n, np.nan) for row in self.motor]) for n in names}))
         if not self.t:
             return Telemetry(SensorSamples.empty(), EstimateSamples.empty(), series=tuple(series))
-        assert self.mount is not None
         n = len(self.t)
         t = np.asarray(self.t, np.int64)
-        acc = self.mount.to_bike(np.asarray(self.acc, float) * cmd.G_MPS2)
-        gyro = self.mount.to_bike(np.asarray(self.gyro, float) * _DEG)
+        acc = mount.to_bike(np.asarray(self.acc, float) * cmd.G_MPS2)
+        gyro = mount.to_bike(np.asarray(self.gyro, float) * _DEG)
         samples = SensorSamples(
             time_ns=t, segment=np.zeros(n, np.int32), seq=np.asarray(self.seq, np.int64),
             accel_mps2=acc, gyro_radps=gyro, wheel_speed_mps=np.asarray(self.speed, float),
@@ -369,14 +380,13 @@ class _Rows:
             status=np.zeros(n, np.uint8), host_ns=np.asarray(self.host, np.int64),
             lost_before=np.asarray(self.lost, np.int64), bad_before=np.asarray(self.bad, np.int64),
         )
-        roll, pitch = bike_roll_pitch(np.asarray(self.rpy, float), self.mount.bike_from_chip)
+        roll, pitch = bike_roll_pitch(np.asarray(self.rpy, float), mount.bike_from_chip)
         nan = np.full(n, np.nan)
         estimates = EstimateSamples(
             time_ns=t, g_s_mps2=np.full((n, 3), np.nan), a_lpf_mps2=nan, v_mps=nan.copy(),
             accel_mps2=nan.copy(), roll_rad=roll, pitch_rad=pitch)
-        interval = np.asarray(self.interval_ms, float)
-        series.append(Series("timing", t, {
-            "interval_ms": interval, "jitter_ms": interval - 1000.0 / poll_rate_hz}))
+        series.append(Series("timing", t, {"interval_ms": np.asarray(self.interval_ms, float),
+                                           "jitter_ms": np.asarray(self.jitter_ms, float)}))
         return Telemetry(samples, estimates, series=tuple(series))
 
 

@@ -142,3 +142,47 @@ def test_one_request_of_each_kind_outstanding_and_timeouts_are_lost_frames() -> 
                                             split_packets(poller.requests(1_010_000_000))[0]]
     assert cmd.Command.GET_IMU_DATA in [p[0] for p in
                                         split_packets(poller.requests(1_021_000_000))[0]]
+
+
+def _reads(n: int, seed: int) -> tuple[list[bytes], list[int]]:
+    rng = np.random.default_rng(seed)
+    mount = Mount.parse("+x,+y,+z")
+    reads, times = [], []
+    t = 0
+    for k in range(n):
+        t += int(20e6 + rng.normal(0, 2e6))
+        setup = encode_packet(cmd.encode_setup({"speed_mps": 0.1 * k}, cmd.SETUP_MASK))
+        reads.append(imu_reply_for(rng.uniform(-0.3, 0.3), rng.uniform(-0.1, 0.1), 0.0, mount)
+                     + setup)
+        times.append(t)
+    return reads, times
+
+
+def test_results_do_not_depend_on_how_the_reads_are_grouped_or_cut() -> None:
+    reads, times = _reads(60, seed=11)
+    whole = VescDecoder().feed_chunks(reads, times)
+    one_by_one = VescDecoder()
+    parts = [one_by_one.feed(r, t) for r, t in zip(reads, times, strict=True)]
+    rng = np.random.default_rng(4)
+    cut = VescDecoder()  # each read cut in pieces that share its host time
+    pieces: list = []
+    for r, t in zip(reads, times, strict=True):
+        at = sorted(rng.integers(0, len(r), 2).tolist())
+        chunks = [r[:at[0]], r[at[0]:at[1]], r[at[1]:]]
+        pieces.append(cut.feed_chunks(chunks, [t] * 3))
+    for batches in (parts, pieces):
+        t = np.concatenate([b.samples.time_ns for b in batches])
+        assert t.tolist() == whole.samples.time_ns.tolist()
+        roll = np.concatenate([b.estimates.roll_rad for b in batches])
+        assert np.array_equal(roll, whole.estimates.roll_rad)
+        jitter = np.concatenate([s.columns["jitter_ms"] for b in batches for s in b.series
+                                 if s.name == "timing"])
+        whole_jitter = next(s for s in whole.series if s.name == "timing").columns["jitter_ms"]
+        assert np.allclose(jitter, whole_jitter, equal_nan=True)
+    assert len(whole) == 60 and whole.samples.wheel_speed_mps[-1] == pytest.approx(5.8)
+
+
+def test_a_raw_capture_without_host_times_goes_on_the_poll_grid() -> None:
+    reads, _ = _reads(5, seed=2)
+    tel = VescDecoder(poll_rate_hz=50).feed(b"".join(reads))
+    assert tel.samples.time_ns.tolist() == [0, 20_000_000, 40_000_000, 60_000_000, 80_000_000]
