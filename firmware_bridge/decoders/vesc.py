@@ -63,6 +63,7 @@ class VescCounters:
     values_replies: int = 0
     fw_version_replies: int = 0
     push_samples: int = 0
+    push_lost: int = 0  # pushed samples missing from the controller clock's steps
     other_packets: int = 0  # good packets of commands we do not use
     bad_crc: int = 0
     bad_length: int = 0
@@ -83,7 +84,7 @@ class VescCounters:
 
     @property
     def lost_frames(self) -> int:
-        return self.reply_timeouts
+        return self.reply_timeouts + self.push_lost
 
     @property
     def frames_seen(self) -> int:
@@ -109,7 +110,7 @@ class _Shared:
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.push_seen = False  # push packets arrived: stop polling for samples
-        self.timeouts_taken = 0  # timeouts already attributed to samples
+        self.timeouts_taken = 0  # lost frames (timeouts, push gaps) already given to samples
 
 
 class VescPoller:
@@ -199,7 +200,9 @@ class VescDecoder:
                  poll_rate_hz: float = DEFAULT_POLL_RATE_HZ) -> None:
         mount = DEFAULT_MOUNT if mount is None else mount
         self.mount = mount if isinstance(mount, Mount) else Mount.parse(mount)
-        self.device = DeviceInfo(device_name="VESC", sends_motor_force=False)
+        # every IMU reply carries the VESC's own attitude: its estimates, from the start
+        self.device = DeviceInfo(device_name="VESC", sends_estimate=True,
+                                 sends_motor_force=False)
         self._counters = VescCounters()
         self._shared = _Shared()
         self._parser = PacketParser()
@@ -295,8 +298,13 @@ class VescDecoder:
             c.push_samples += 1
             self._shared.push_seen = True
             self._speed_mps = push.speed_mps
-            self._sample(self._push_time_ns(push, host_ns), host_ns, push.acc_g, push.gyro_dps,
-                         push.rpy_rad, rows)
+            t_ns = self._push_time_ns(push, host_ns)
+            if self._last_imu_ns is not None and self._mean_interval_ms:
+                # a gap on the controller's clock: samples the script sent that never came
+                gap = (t_ns - self._last_imu_ns) * 1e-6 / self._mean_interval_ms
+                if gap > 1.5:
+                    c.push_lost += round(gap) - 1
+            self._sample(t_ns, host_ns, push.acc_g, push.gyro_dps, push.rpy_rad, rows)
         else:
             c.other_packets += 1
 
@@ -315,8 +323,8 @@ class VescDecoder:
     def _sample(self, time_ns: int, host_ns: int, acc_g: Sequence[float],
                 gyro_dps: Sequence[float], rpy: Sequence[float], rows: _Rows) -> None:
         c = self._counters
-        lost = c.reply_timeouts - self._shared.timeouts_taken
-        self._shared.timeouts_taken = c.reply_timeouts
+        lost = c.lost_frames - self._shared.timeouts_taken
+        self._shared.timeouts_taken = c.lost_frames
         bad = self._parser.counters.bad_crc + self._parser.counters.bad_length \
             + self._parser.counters.bad_end + c.bad_payload
         rows.t.append(time_ns)

@@ -198,3 +198,28 @@ def test_cli_device_vesc_is_the_protocol_and_rate_its_poll_rate(capsys):
     assert args.protocol is None and args.rate == 100
     assert main(["simulate", "--device", "vesc", "--out", "ride.mcap"]) == 2
     assert "--pty or --tcp" in capsys.readouterr().err
+
+
+def test_simulate_device_vesc_serves_push_mode_on_tcp(tmp_path):
+    from ebike_viz.sim.vesc import run_simulate_vesc
+
+    lines: list[str] = []
+    stop = threading.Event()
+    truth = tmp_path / "vesc.truth.csv"
+    server = threading.Thread(target=run_simulate_vesc, args=("standstill",), daemon=True,
+                              kwargs=dict(duration_s=8, tcp_port=0, push=True, truth=truth,
+                                          stop=stop, say=lines.append))
+    server.start()
+    deadline = time.monotonic() + 20
+    while not any("socket://" in s for s in lines) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    url = next(w for s in lines for w in s.split() if w.startswith("socket://"))
+    try:
+        summary = run_live(port=url, protocol="vesc", config=Config(), record=False,
+                           duration_s=2.5)
+    finally:
+        stop.set()
+        server.join(10)
+    assert summary.counters["push_samples"] > 200 and summary.samples > 200
+    assert truth.read_text().startswith("t_s,") and "fw_time_us" not in truth.read_text()[:400]
+    assert any("ride ended" in s for s in lines)

@@ -186,3 +186,15 @@ def test_a_raw_capture_without_host_times_goes_on_the_poll_grid() -> None:
     reads, _ = _reads(5, seed=2)
     tel = VescDecoder(poll_rate_hz=50).feed(b"".join(reads))
     assert tel.samples.time_ns.tolist() == [0, 20_000_000, 40_000_000, 60_000_000, 80_000_000]
+
+
+def test_gaps_in_the_pushed_clock_are_lost_samples() -> None:
+    def push(k: int) -> bytes:
+        return encode_packet(cmd.encode_push(cmd.PushSample(
+            10_000, 50 * k, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2.0)))
+
+    ticks = [*range(300), *range(303, 320)]  # three samples never arrived
+    d = VescDecoder()
+    tel = d.feed(b"".join(push(k) for k in ticks), 1)
+    assert d.counters.push_lost == 3 and d.counters.lost_frames == 3
+    assert tel.samples.lost_before[300] == 3 and tel.samples.lost_before.sum() == 3
