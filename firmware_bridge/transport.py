@@ -452,10 +452,11 @@ class SerialReader:
                 self.poller.on_read(data, now)
             request = self.poller.requests(now)
             if request:
+                sent = RawChunk(time.monotonic_ns(), time.time_ns(), request)
                 port.write(request)
                 self.bytes_written += len(request)
                 if self._on_write is not None:
-                    self._on_write(RawChunk(now, time.time_ns(), request))
+                    self._on_write(sent)
         except (serial.SerialException, OSError) as exc:
             return exc
         return None
