@@ -327,13 +327,21 @@ class SerialReader:
         read_timeout_s: float = READ_TIMEOUT_S,
         batch_s: float = BATCH_S,
         poller: Poller | None = None,
+        on_write: Callable[[RawChunk], None] | None = None,
     ) -> None:
         self.url = url
+        #: Called with every write (a polling protocol's requests), host times included.
+        self._on_write = on_write
         self.baudrate = baudrate
         #: The write path of a protocol that polls its device (None: read-only, never writes).
         self.poller = poller
         self.bytes_written = 0
         self.backoff = backoff
+        # A poller that must be asked more often than a read times out says so (wake_s):
+        # the reader then waits and paces its reads no longer than that.
+        wake_s = getattr(poller, "wake_s", None)
+        if wake_s is not None and wake_s > 0:
+            read_timeout_s, batch_s = min(read_timeout_s, wake_s), min(batch_s, wake_s)
         self.read_timeout_s = read_timeout_s
         self.batch_s = batch_s
         self._on_chunk = on_chunk
@@ -444,8 +452,11 @@ class SerialReader:
                 self.poller.on_read(data, now)
             request = self.poller.requests(now)
             if request:
+                sent = RawChunk(time.monotonic_ns(), time.time_ns(), request)
                 port.write(request)
                 self.bytes_written += len(request)
+                if self._on_write is not None:
+                    self._on_write(sent)
         except (serial.SerialException, OSError) as exc:
             return exc
         return None
@@ -622,6 +633,9 @@ class RawRecorder(Protocol):
 
     def write_event(self, host_wall_ns: int, kind: str, **fields: Any) -> None: ...
 
+    # A recorder may also have write_tx(host_mono_ns, host_wall_ns, data): the writes of a
+    # polling protocol, the other direction of the link (RecordingWriter has it).
+
 
 @dataclass
 class _RecorderState:
@@ -683,6 +697,7 @@ class LiveLink:
             read_timeout_s=read_timeout_s,
             batch_s=batch_s,
             poller=poller,
+            on_write=self._on_write if poller is not None else None,
         )
 
     def start(self) -> None:
@@ -749,6 +764,14 @@ class LiveLink:
             else:
                 self._rec.skipped_bytes += len(chunk.data)
         self.queue.put(chunk)
+
+    def _on_write(self, chunk: RawChunk) -> None:
+        write_tx = getattr(self.recorder, "write_tx", None)
+        if write_tx is not None and self.recording_error is None:
+            try:
+                write_tx(chunk.host_mono_ns, chunk.host_wall_ns, chunk.data)
+            except (OSError, ValueError) as exc:
+                self._recorder_failed(exc)
 
     def _on_event(self, event: LinkEvent) -> None:
         if self.recorder is not None and self.recording_error is None:
