@@ -173,6 +173,31 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--protocol", metavar="NAME",
                            help="device protocol (default: ebike-v1, or what a recording says)")
 
+    imp = sub.add_parser(
+        "import", parents=[common], help="import a phone, action-camera or data-set log",
+        description="Turn logs of other tools (GoPro GPMF CSVs, a Sensor Logger export, "
+                    "RepoIMU, BROAD, any CSV with --columns) into a recording that replay, "
+                    "inspect, evaluate and calibrate read. The original timestamps are kept; "
+                    "the samples are repaired, rotated into the bike frame and given the GPS "
+                    "speed as wheel speed (docs/importing.md).",
+    )
+    imp.add_argument("files", nargs="+", type=Path, metavar="FILE",
+                     help="the ride's files (CSV, zip, .mat), all of one format")
+    imp.add_argument("--out", type=Path, required=True, metavar="RIDE.mcap",
+                     help="the recording to write (a data set's truth goes to RIDE.truth.csv)")
+    imp.add_argument("--format", default="auto", metavar="NAME",
+                     help="auto (from the headers), gopro, sensor-logger, repoimu, broad or csv "
+                          "(default auto)")
+    imp.add_argument("--columns", metavar="MAP",
+                     help="--format csv: FIELD=UNIT:COLUMN,... e.g. t=ms:time,ax=g:AccX,...,"
+                          "gz=dps:GyroZ,v=kmh:Speed (units s ms us ns, mps2 g, radps dps, mps kmh)")
+    imp.add_argument("--rotation", metavar="R",
+                     help="bike = R·source instead of finding it: axes like +y,-x,+z, "
+                          "q:w,x,y,z, or 9 numbers row by row")
+    imp.add_argument("--gps-offset", type=_finite, metavar="S",
+                     help="add S seconds to the GPS times (a clock offset between the files)")
+    imp.add_argument("--force", action="store_true", help="replace --out if it exists")
+
     sub.add_parser("ports", parents=[common], help="list serial ports and likely bikes",
                    description="List serial ports with VID:PID, serial number and description; "
                                "mark likely bikes (common USB-UART bridges).")
@@ -396,9 +421,29 @@ def cmd_evaluate(args: argparse.Namespace, config: Config, stop: threading.Event
                         as_json=args.json, estimators=_estimators(args), protocol=args.protocol)
 
 
+def cmd_import(args: argparse.Namespace, config: Config, stop: threading.Event) -> int:
+    from ebike_viz.importers import run_import
+    from ebike_viz.progress import Progress
+    from firmware_bridge.decoders.imu_table import ROW_BYTES
+
+    bar: list[Progress] = []
+
+    def progress(done: int, total: int) -> None:
+        if total >= 200_000:  # long imports only (about 17 min at 200 Hz)
+            if not bar:
+                bar.append(Progress("import"))
+            bar[0].update(done * ROW_BYTES, total * ROW_BYTES, 0.0, final=done >= total)
+
+    summary = run_import(args.files, out=args.out, format=args.format, config=config,
+                         force=args.force, rotation=args.rotation, gps_offset_s=args.gps_offset,
+                         columns=args.columns, progress=progress)
+    print(summary.text())
+    return EXIT_OK
+
+
 COMMANDS = {
     "live": cmd_live, "replay": cmd_replay, "simulate": cmd_simulate, "ports": cmd_ports,
-    "calibrate": cmd_calibrate,
+    "calibrate": cmd_calibrate, "import": cmd_import,
     "inspect": cmd_inspect, "evaluate": cmd_evaluate,
 }
 

@@ -191,7 +191,8 @@ def make_decoder(name: str | None = None, *, mount: Mount | str | None = None,
 
 
 def _load_builtins() -> None:
-    import firmware_bridge.decoders.ebike_v1  # noqa: F401  (registers "ebike-v1")
+    import firmware_bridge.decoders.ebike_v1
+    import firmware_bridge.decoders.imu_table  # noqa: F401  (registers "imu-table")
 
     for ep in importlib_metadata.entry_points(group=ENTRY_POINT_GROUP):
         if ep.name not in _REGISTRY:

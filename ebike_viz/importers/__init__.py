@@ -1,0 +1,210 @@
+"""Import rides recorded by other tools as ``imu-table`` recordings (docs/importing.md).
+
+Each format is a module that reads its files into a :class:`~.core.SourceLog`
+(the source's axes and clocks) and registers here under a name; ``--format
+auto`` asks every format whether it recognises each file from its header.
+:func:`run_import` then repairs, adds the speed, rotates into the bike frame
+(:func:`.core.prepare`) and writes the recording (:func:`.core.write_recording`),
+plus a truth file for data sets with a reference attitude.  The recording's
+protocol is ``imu-table``, so ``replay``, ``inspect``, ``evaluate`` and
+``calibrate`` read it through the decoder seam unchanged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ebike_viz.config import Config
+from ebike_viz.importers import datasets, generic, gopro, sensor_logger
+from ebike_viz.importers.core import (
+    ImportFileError,
+    Prepared,
+    SourceLog,
+    prepare,
+    write_recording,
+    write_truth,
+)
+from ebike_viz.importers.tables import InputFile, expand
+
+Loader = Callable[[list[tuple[InputFile, str]], dict[str, str]], SourceLog]
+Claims = Callable[[InputFile, str], bool]
+
+
+@dataclass(frozen=True, slots=True)
+class Format:
+    name: str
+    description: str
+    claims: Claims  # does this format recognise the file from its header line?
+    load: Loader
+
+
+FORMATS: dict[str, Format] = {}
+
+
+def register_format(fmt: Format) -> Format:
+    FORMATS[fmt.name] = fmt
+    return fmt
+
+
+for _fmt in (
+    Format(gopro.NAME, "GoPro GPMF extractor CSVs (ACCL, GYRO, GPS5)", gopro.claims, gopro.load),
+    Format(sensor_logger.NAME, "Sensor Logger (phone app) zip or CSV export",
+           sensor_logger.claims, sensor_logger.load),
+    Format(datasets.REPOIMU, "RepoIMU CSV (with Vicon truth)", datasets.claims_repoimu,
+           datasets.load_repoimu_files),
+    Format(datasets.BROAD, "BROAD trial .mat (with optical truth)", datasets.claims_broad,
+           datasets.load_broad_files),
+    Format(generic.NAME, "any CSV with --columns", generic.claims, generic.load),
+):
+    register_format(_fmt)
+
+
+def detect(files: list[InputFile]) -> tuple[str, list[tuple[InputFile, str]], list[str]]:
+    """The one format that recognises the files (``--format auto``).
+
+    Zip members no format knows are left out (listed in the notes); a plain file no format
+    knows, or files of two formats, are refused."""
+    found: dict[str, list[tuple[InputFile, str]]] = {}
+    ignored: list[str] = []
+    for f in files:
+        header = f.header_line()
+        names = [fmt.name for fmt in FORMATS.values() if fmt.claims(f, header)]
+        if not names:
+            if f.member is not None:
+                ignored.append(f.label)
+                continue
+            shown = header[:80] or "binary data"
+            raise ImportFileError(f"{f.label}: format not recognised from its header ({shown!r}); "
+                               f"give --format ({', '.join(FORMATS)}), e.g. --format csv "
+                               "--columns ...")
+        found.setdefault(names[0], []).append((f, header))
+    if not found:
+        raise ImportFileError("no file of a known format among the inputs")
+    if len(found) > 1:
+        raise ImportFileError("the files are of different formats (" + "; ".join(
+            f"{k}: {', '.join(x.label for x, _ in v)}" for k, v in found.items())
+            + "): import one ride at a time")
+    name, members = next(iter(found.items()))
+    notes = [f"ignored (not a {name} file): {', '.join(ignored)}"] if ignored else []
+    return name, members, notes
+
+
+@dataclass
+class ImportSummary:
+    """What an import did, for the CLI's closing lines and for tests."""
+
+    out: Path
+    format: str
+    files: list[str]
+    samples: int
+    duration_s: float
+    rate_hz: float
+    speed: str
+    stale_fraction: float
+    rotation: str
+    repairs: dict[str, int]
+    notes: list[str] = field(default_factory=list)
+    truth: Path | None = None
+
+    def text(self) -> str:
+        lines = [
+            f"imported {len(self.files)} file(s) as {self.format}: {', '.join(self.files)}",
+            f"{self.out}: {self.samples} samples, {self.duration_s:.1f} s at "
+            f"{self.rate_hz:.0f} Hz",
+            f"speed: {self.speed}"
+            + (f", stale {100 * self.stale_fraction:.1f} % of the samples"
+               if self.speed != "none" else
+               " — the log has no speed: the wheel speed is 0 and marked stale; roll in turns "
+               "lacks the v·yaw-rate term and the speed/accel estimates mean little"),
+            self.rotation,
+        ]
+        if self.repairs:
+            lines.append("repaired:")
+            lines += [f"  {k}: {v}" for k, v in self.repairs.items()]
+        else:
+            lines.append("repaired: nothing (the log was clean)")
+        lines += [f"note: {n}" for n in self.notes]
+        if self.truth is not None:
+            lines.append(f"truth: {self.truth} (ebike-viz evaluate {self.out} --truth "
+                         f"{self.truth})")
+        return "\n".join(lines)
+
+
+def truth_path(out: Path) -> Path:
+    return out.with_name(out.stem + ".truth.csv")
+
+
+def run_import(
+    paths: list[str | Path],
+    *,
+    out: str | Path,
+    format: str = "auto",
+    config: Config | None = None,
+    force: bool = False,
+    rotation: str | None = None,
+    gps_offset_s: float | None = None,
+    columns: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> ImportSummary:
+    """Import ``paths`` (one ride) into the recording ``out``; returns the summary.
+
+    Raises :class:`ImportFileError` (a ``ValueError``) with one line for bad input."""
+    config = config or Config()
+    out = Path(out)
+    if not paths:
+        raise ImportFileError("give the files to import")
+    files = expand([Path(p) for p in paths])
+    outs = [out, truth_path(out)]
+    for f in files:
+        if f.path.resolve() in {o.resolve() for o in outs}:
+            raise ImportFileError(f"--out {out} is one of the inputs: choose another name")
+    if format == "auto":
+        name, members, notes = detect(files)
+    else:
+        if format not in FORMATS:
+            raise ImportFileError(f"unknown format {format!r}; known: auto, {', '.join(FORMATS)}")
+        name, members, notes = format, [(f, f.header_line()) for f in files], []
+    options = {"columns": columns} if columns is not None else {}
+    log = FORMATS[name].load(members, options)
+    ride = prepare(log, config=config, rotation=rotation, gps_offset_s=gps_offset_s)
+    if len(ride) < 2:
+        raise ImportFileError("fewer than 2 usable IMU samples after the repairs: nothing to import")
+    wants_truth = ride.truth is not None
+    for target in [out] + ([truth_path(out)] if wants_truth else []):
+        if target.exists() and not force:
+            raise ImportFileError(f"{target} already exists: choose another name, or pass --force")
+    if not out.parent.exists():
+        raise ImportFileError(f"folder {out.parent} does not exist: create it or choose another")
+    settings = {"format": name, "rotation_option": rotation or "", "gps_offset_s":
+                "" if gps_offset_s is None else repr(gps_offset_s)}
+    tmp = out.with_name(f".{out.name}.importing")
+    tmp.unlink(missing_ok=True)
+    try:
+        write_recording(tmp, ride, log, config=config, settings=settings, on_progress=progress)
+        tmp.replace(out)  # a failed import never leaves half a file where a good one was
+    finally:
+        tmp.unlink(missing_ok=True)
+    truth = write_truth(truth_path(out), ride) if wants_truth else None
+    return _summary(out, name, log, ride, notes, truth)
+
+
+def _summary(out: Path, name: str, log: SourceLog, ride: Prepared, notes: list[str],
+             truth: Path | None) -> ImportSummary:
+    t = ride.time_ns
+    span = (t[-1] - t[0]) * 1e-9
+    stale = float(np.mean(ride.status & 0x04 > 0))
+    return ImportSummary(
+        out=out, format=name, files=log.files, samples=len(ride), duration_s=float(span),
+        rate_hz=float((len(ride) - 1) / span) if span > 0 else 0.0,
+        speed="none" if ride.speed_source in ("none",) else ride.speed_source,
+        stale_fraction=stale, rotation=ride.rotation.describe(),
+        repairs=dict(ride.repairs.counts), notes=notes + log.notes + ride.repairs.notes,
+        truth=truth)
+
+
+__all__ = ["FORMATS", "Format", "ImportFileError", "ImportSummary", "detect", "register_format",
+           "run_import"]

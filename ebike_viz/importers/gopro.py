@@ -1,0 +1,95 @@
+"""GoPro telemetry as the common GPMF extractors write it: one CSV per stream.
+
+=========  ====================================================================  =========
+stream     header                                                                units
+=========  ====================================================================  =========
+ACCL       ``Milliseconds,AcclX,AcclY,AcclZ``                                    m/s², ~200 Hz
+GYRO       ``Milliseconds,GyroX,GyroY,GyroZ``                                    rad/s
+GPS5       ``Milliseconds,Latitude,Longitude,Altitude,Speed,Speed3D,TS,``        Speed m/s
+           ``GpsAccuracy,GpsFix``                                                ~18 Hz
+=========  ====================================================================  =========
+
+``Milliseconds`` is the time since the start of the video, the same clock for all
+three streams.  The camera's axes are not the bike's: the import finds the rotation
+(docs/importing.md).  A fix is used for speed when ``GpsFix`` ≥ 2 (2D or 3D) and
+``GpsAccuracy`` (the dilution of precision × 100) is at most :data:`MAX_DOP100`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ebike_viz.importers.core import MISSING_NS, Gps, ImportFileError, SourceLog, Stream
+from ebike_viz.importers.tables import InputFile, read_table, split_header
+
+NAME = "gopro"
+#: Worst GpsAccuracy (DOP × 100) whose speed is used: DOP 5 is "moderate" at best.
+MAX_DOP100 = 500.0
+MIN_FIX = 2
+
+_ROLES = {
+    "accel": ("milliseconds", "acclx", "accly", "acclz"),
+    "gyro": ("milliseconds", "gyrox", "gyroy", "gyroz"),
+    "gps": ("milliseconds", "latitude", "longitude", "speed", "gpsfix"),
+}
+
+
+def role(header: str) -> str | None:
+    cols = {c.lower() for c in split_header(header)[0]}
+    for name, needed in _ROLES.items():
+        if all(n in cols for n in needed):
+            return name
+    return None
+
+
+def claims(f: InputFile, header: str) -> bool:
+    return role(header) is not None
+
+
+def load(files: list[tuple[InputFile, str]], options: dict[str, str]) -> SourceLog:
+    by_role: dict[str, InputFile] = {}
+    for f, header in files:
+        r = role(header)
+        if r is None:
+            raise ImportFileError(f"{f.label} is not a GoPro ACCL, GYRO or GPS5 table")
+        if r in by_role:
+            raise ImportFileError(f"two GoPro {r} files: {by_role[r].label} and {f.label}; "
+                               "import one video's files at a time")
+        by_role[r] = f
+    for needed in ("accel", "gyro"):
+        if needed not in by_role:
+            raise ImportFileError(f"the GoPro {needed} file (…-{'ACCL' if needed == 'accel' else 'GYRO'}"
+                               ".csv) is missing; give it with the others")
+    notes: list[str] = []
+    streams = {}
+    for r in ("accel", "gyro"):
+        t = read_table(by_role[r])
+        if t.bad_rows:
+            notes.append(f"{by_role[r].label}: {t.bad_rows} malformed rows skipped")
+        prefix = "Accl" if r == "accel" else "Gyro"
+        streams[r] = Stream(_ms_to_ns(t.float("Milliseconds")),
+                            np.column_stack([t.float(prefix + a) for a in "XYZ"]))
+    gps = None
+    if "gps" in by_role:
+        t = read_table(by_role["gps"])
+        if t.bad_rows:
+            notes.append(f"{by_role['gps'].label}: {t.bad_rows} malformed rows skipped")
+        fix = t.float("GpsFix")
+        acc = t.float("GpsAccuracy") if "GpsAccuracy" in t else np.zeros(t.rows)
+        ms = t.float("Milliseconds")
+        ok = np.isfinite(ms)
+        gps = Gps(_ms_to_ns(ms[ok]), t.float("Speed")[ok],
+                  ((fix >= MIN_FIX) & (np.nan_to_num(acc, nan=1e9) <= MAX_DOP100))[ok],
+                  t.float("Altitude")[ok], t.float("Latitude")[ok], t.float("Longitude")[ok])
+    else:
+        notes.append("no GPS5 file: no speed")
+    files_used = [by_role[r].label for r in ("accel", "gyro", "gps") if r in by_role]
+    return SourceLog(NAME, files_used, streams["accel"], streams["gyro"], gps, notes=notes,
+                     settings={"gps_max_dop100": f"{MAX_DOP100:g}", "gps_min_fix": str(MIN_FIX)})
+
+
+def _ms_to_ns(ms: np.ndarray) -> np.ndarray:
+    out = np.full(ms.shape, MISSING_NS, np.int64)
+    ok = np.isfinite(ms)
+    out[ok] = np.rint(ms[ok] * 1e6).astype(np.int64)
+    return out
