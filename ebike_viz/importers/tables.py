@@ -7,7 +7,6 @@ skipped and counted (``Table.bad_rows``); empty fields become NaN.
 
 from __future__ import annotations
 
-import io
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,11 +127,12 @@ def read_table(source: InputFile, *, skip_rows: int = 0, delimiter: str | None =
 
     try:
         table = pacsv.read_csv(
-            io.BytesIO(data),
+            pa.BufferReader(data),
             read_options=pacsv.ReadOptions(skip_rows=skip_rows, column_names=column_names,
                                            block_size=8 << 20),
             parse_options=pacsv.ParseOptions(delimiter=delimiter, invalid_row_handler=skip),
             convert_options=pacsv.ConvertOptions(strings_can_be_null=True),
+            memory_pool=pa.system_memory_pool(),  # hands memory back: one import, big tables
         )
     except (pa.ArrowInvalid, pa.ArrowTypeError, OSError) as exc:
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
@@ -149,7 +149,9 @@ def read_table(source: InputFile, *, skip_rows: int = 0, delimiter: str | None =
             # text in a numeric column (a stray word): what parses as a number is kept
             values = col.to_pylist()
             cols[name] = np.array([_num(v) for v in values], float)
-    return Table(source, cols, table.num_rows, bad[0])
+    rows = table.num_rows
+    del table, data
+    return Table(source, cols, rows, bad[0])
 
 
 def _num(v: object) -> float:
