@@ -1,8 +1,9 @@
 """Synthetic logs in every import format, made from a simulated ride (seeded).
 
-``python tests/ebike_viz/importers/synth.py`` regenerates the small checked-in
-fixtures in ``data/``; the tests, ``benchmarks/bench_import.py`` and
-``recordings/regenerate_imported.py`` call the functions directly.  The ride is the
+The tests, ``benchmarks/bench_import.py`` and ``recordings/regenerate_imported.py``
+call the functions directly (everything is seeded, nothing is checked in);
+``python tests/ebike_viz/importers/synth.py FOLDER`` writes a small example of each
+format into FOLDER to look at.  The ride is the
 simulator's (ebike_viz/sim), so the truth is known: the camera or phone sits at a known
 rotation ``source = C · bike``.
 """
@@ -17,7 +18,6 @@ from pathlib import Path
 import numpy as np
 
 G = 9.80665
-DATA = Path(__file__).resolve().parent / "data"
 
 
 @dataclass(frozen=True)
@@ -195,11 +195,14 @@ def _write(path: Path, header: str, rows: np.ndarray, fmt: list[str],
 
 
 def main() -> None:
-    """Regenerate the small checked-in fixtures (a 30 s piece of the paper ride at 100 Hz)."""
+    """An example of each format (30 s of the paper ride at 100 Hz) in the folder given."""
+    import sys
+
+    folder = Path(sys.argv[1])
     ride = simulated("paper", 100, 1, 30.0)
-    write_gopro(DATA / "gopro-mess", ride, mess=True, stem="GX010007")
-    write_sensor_logger(DATA, ride, platform="ios")
-    write_generic(DATA / "generic.csv", ride)
+    write_gopro(folder / "gopro-mess", ride, mess=True, stem="GX010007")
+    write_sensor_logger(folder, ride, platform="ios")
+    write_generic(folder / "generic.csv", ride)
 
 
 if __name__ == "__main__":
