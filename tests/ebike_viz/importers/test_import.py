@@ -193,3 +193,44 @@ def test_the_decoder_is_chunk_invariant_and_counts_damage() -> None:
     s = dec.feed(bytes(damaged)).samples
     assert dec.counters.bad_crc == 1 and dec.counters.lost_frames == 1
     assert len(s) == len(whole) - (len(tables[1]) - 16) // 37
+
+
+def test_a_log_without_speed_says_so_and_still_replays(tmp_path: Path, capsys) -> None:
+    files = synth.write_gopro(tmp_path, synth.simulated("paper", 100, 1, 30.0))
+    out = tmp_path / "n.mcap"
+    assert main(["import", str(files[0]), str(files[1]), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "the log has no speed" in text and "no GPS5 file" in text
+    assert "yaw unknown" in text
+    assert main(["replay", str(out), "--fast", "--no-viewer", "--csv", str(tmp_path / "n.csv")]) == 0
+    c = _csv(tmp_path / "n.csv")
+    assert np.all(c["wheel_speed_mps"] == 0) and np.all(c["status"].astype(int) & 4)
+
+
+def test_a_given_rotation_or_calibration_is_used(tmp_path: Path, capsys) -> None:
+    ride = synth.simulated("paper", 100, 1, 30.0)
+    files = synth.write_gopro(tmp_path, ride, camera=synth.rotation(0, 0, 90))  # turned left
+    # source = Rz(90°)·bike: bike forward is the camera's +y, left its −x
+    for extra, how in ((["--rotation", "+y,-x,+z"], "given"), (["--mount", "+y,-x,+z"], "config [imu]")):
+        out = tmp_path / f"{how[:6]}.mcap"
+        assert main(["import", *map(str, files), "--out", str(out), *extra]) == 0
+        assert f"rotation ({how})" in capsys.readouterr().out
+        assert np.allclose(_rotation(out), synth.rotation(0, 0, 90).T, atol=1e-9)
+        # the stored config has the identity mount: the samples are already rotated
+        assert 'mount = "+x,+y,+z"' in open_source(out).metadata["config"]
+    cal = tmp_path / "cal.toml"
+    # the camera turned 90° to the right on the bike (yaw + is to the left, docs/estimators.md)
+    cal.write_text('[improved]\nmount_calibration = "given"\nmount_yaw_deg = -90.0\n')
+    out = tmp_path / "cal.mcap"
+    assert main(["import", *map(str, files), "--out", str(out), "--config", str(cal)]) == 0
+    assert "rotation (config [improved])" in capsys.readouterr().out
+    assert _angle_deg(_rotation(out), synth.rotation(0, 0, 90).T) < 1e-6
+
+
+def test_calibrate_and_the_shipped_example_work_through_the_seam(tmp_path: Path, capsys) -> None:
+    example = Path(__file__).resolve().parents[3] / "recordings" / "imported-gopro.mcap"
+    assert open_source(example).metadata["protocol"] == "imu-table"
+    assert main(["calibrate", str(example), "--out", str(tmp_path / "cal.toml")]) == 0
+    assert "mount_calibration = \"given\"" in (tmp_path / "cal.toml").read_text()
+    assert main(["inspect", str(example)]) == 0
+    assert "sensor 22001" in capsys.readouterr().out
