@@ -151,6 +151,16 @@ class Prepared:
 # -- repairs -------------------------------------------------------------------------------
 
 
+def to_ns(values: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """Times (any unit, × ``scale`` to ns) as int64 ns; missing or absurd ones
+    (not finite, beyond ±2^62 ns ≈ 146 years) become :data:`MISSING_NS`."""
+    x = np.asarray(values, float) * scale
+    out = np.full(x.shape, MISSING_NS, np.int64)
+    ok = np.isfinite(x) & (np.abs(x) < 2.0**62)
+    out[ok] = np.rint(x[ok]).astype(np.int64)
+    return out
+
+
 def clean_stream(name: str, s: Stream, repairs: Repairs) -> Stream:
     """Drop rows with missing values, sort, drop duplicate times; count each."""
     t, v = np.asarray(s.time_ns, np.int64), np.asarray(s.values, float)
@@ -305,6 +315,11 @@ def find_rotation(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, speed: np.
         a = accel
         up_from = "the mean over the whole ride (no standstill found)"
     mean = a.mean(axis=0)
+    if not np.linalg.norm(mean) > 3.0:
+        raise ImportFileError(
+            f"the accelerometer averages to {np.linalg.norm(mean):.2f} m/s², not about g: it "
+            "holds no gravity (a 'linear' or 'user' acceleration?); give the total "
+            "acceleration, or --rotation if the log really has no gravity")
     up = mean / np.linalg.norm(mean)
     cosang = np.clip((a / np.linalg.norm(a, axis=1, keepdims=True)) @ up, -1.0, 1.0)
     residual = float(np.degrees(np.sqrt(np.mean(np.arccos(cosang) ** 2))))

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ebike_viz.importers.core import MISSING_NS, Gps, ImportFileError, SourceLog, Stream
+from ebike_viz.importers.core import MISSING_NS, Gps, ImportFileError, SourceLog, Stream, to_ns
 from ebike_viz.importers.tables import InputFile, read_table
 
 NAME = "csv"
@@ -83,10 +83,8 @@ def load(files: list[tuple[InputFile, str]], options: dict[str, str]) -> SourceL
         name, scale = spec[field]
         return t.float(name) * scale
 
-    tsec = col("t")
-    time_ns = np.full(tsec.shape, MISSING_NS, np.int64)
-    ok = np.isfinite(tsec)
-    time_ns[ok] = np.rint(tsec[ok]).astype(np.int64)
+    time_ns = to_ns(col("t"))
+    ok = time_ns != MISSING_NS
     accel = np.column_stack([col(k) for k in ("ax", "ay", "az")])
     gyro = np.column_stack([col(k) for k in ("gx", "gy", "gz")])
     gps = None

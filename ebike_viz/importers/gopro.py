@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ebike_viz.importers.core import MISSING_NS, Gps, ImportFileError, SourceLog, Stream
+from ebike_viz.importers.core import Gps, ImportFileError, SourceLog, Stream, to_ns
 from ebike_viz.importers.tables import InputFile, read_table, split_header
 
 NAME = "gopro"
@@ -77,7 +77,7 @@ def load(files: list[tuple[InputFile, str]], options: dict[str, str]) -> SourceL
         fix = t.float("GpsFix")
         acc = t.float("GpsAccuracy") if "GpsAccuracy" in t else np.zeros(t.rows)
         ms = t.float("Milliseconds")
-        ok = np.isfinite(ms)
+        ok = np.isfinite(ms) & (np.abs(ms) < 1e15)
         gps = Gps(_ms_to_ns(ms[ok]), t.float("Speed")[ok],
                   ((fix >= MIN_FIX) & (np.nan_to_num(acc, nan=1e9) <= MAX_DOP100))[ok],
                   t.float("Altitude")[ok], t.float("Latitude")[ok], t.float("Longitude")[ok])
@@ -89,7 +89,4 @@ def load(files: list[tuple[InputFile, str]], options: dict[str, str]) -> SourceL
 
 
 def _ms_to_ns(ms: np.ndarray) -> np.ndarray:
-    out = np.full(ms.shape, MISSING_NS, np.int64)
-    ok = np.isfinite(ms)
-    out[ok] = np.rint(ms[ok] * 1e6).astype(np.int64)
-    return out
+    return to_ns(ms, 1e6)

@@ -32,7 +32,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from ebike_viz.importers.core import Gps, ImportFileError, SourceLog, Stream, interpolate_onto
+from ebike_viz.importers.core import (
+    Gps,
+    ImportFileError,
+    Repairs,
+    SourceLog,
+    Stream,
+    clean_stream,
+    interpolate_onto,
+    to_ns,
+)
 from ebike_viz.importers.tables import InputFile, read_table, split_header
 
 NAME = "sensor-logger"
@@ -93,11 +102,15 @@ def load(files: list[tuple[InputFile, str]], options: dict[str, str]) -> SourceL
         accel.values = accel.values * flip
         used = ["total"]
     elif "user" in by_role and "gravity" in by_role:
-        user, grav = xyz("user"), xyz("gravity")
-        ok = (user.time_ns >= grav.time_ns.min()) & (user.time_ns <= grav.time_ns.max())
+        user, raw_grav = xyz("user"), xyz("gravity")
+        fixed = Repairs()
+        grav = clean_stream("gravity", raw_grav, fixed)
+        notes += [f"{k}: {v}" for k, v in fixed.counts.items()]
+        if grav.time_ns.size < 2:
+            raise ImportFileError("Gravity.csv has fewer than 2 usable rows")
+        ok = (user.time_ns >= grav.time_ns[0]) & (user.time_ns <= grav.time_ns[-1])
         user = Stream(user.time_ns[ok], user.values[ok])
-        order = np.argsort(grav.time_ns, kind="stable")
-        g = interpolate_onto(user.time_ns, Stream(grav.time_ns[order], grav.values[order]))
+        g = interpolate_onto(user.time_ns, grav) if user.time_ns.size else user.values
         accel = Stream(user.time_ns, (user.values + g) * flip)
         used = ["user", "gravity"]
     else:
@@ -127,14 +140,7 @@ def load(files: list[tuple[InputFile, str]], options: dict[str, str]) -> SourceL
 
 
 def _ns(col: np.ndarray) -> np.ndarray:
-    from ebike_viz.importers.core import MISSING_NS
-
-    if col.dtype == np.int64:
-        return col
-    out = np.full(col.shape, MISSING_NS, np.int64)
-    ok = np.isfinite(col)
-    out[ok] = np.rint(col[ok]).astype(np.int64)
-    return out
+    return col if col.dtype == np.int64 else to_ns(col)
 
 
 def _text(f: InputFile, key: str) -> str | None:

@@ -116,6 +116,11 @@ def read_table(source: InputFile, *, skip_rows: int = 0, delimiter: str | None =
     import pyarrow.csv as pacsv
 
     data = source.read_bytes()
+    if not data.isascii():  # pyarrow's bad-row handler fails on invalid UTF-8: replace it
+        try:
+            data.decode("utf-8")
+        except UnicodeDecodeError:
+            data = data.decode("utf-8", "replace").encode("utf-8")
     if delimiter is None:
         first = data[:HEAD_BYTES].decode("utf-8", "replace").lstrip("\ufeff")
         delimiter = split_header(first.splitlines()[0] if first else "")[1]
@@ -134,7 +139,7 @@ def read_table(source: InputFile, *, skip_rows: int = 0, delimiter: str | None =
             convert_options=pacsv.ConvertOptions(strings_can_be_null=True),
             memory_pool=pa.system_memory_pool(),  # hands memory back: one import, big tables
         )
-    except (pa.ArrowInvalid, pa.ArrowTypeError, OSError) as exc:
+    except (pa.ArrowException, OSError, ValueError) as exc:
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ImportFileError(f"{source.label} is not a readable CSV table: {text}") from None
     cols: dict[str, np.ndarray] = {}

@@ -234,3 +234,62 @@ def test_calibrate_and_the_shipped_example_work_through_the_seam(tmp_path: Path,
     assert "mount_calibration = \"given\"" in (tmp_path / "cal.toml").read_text()
     assert main(["inspect", str(example)]) == 0
     assert "sensor 22001" in capsys.readouterr().out
+
+
+def _mutations(data: bytes, rng: np.random.Generator) -> list[bytes]:
+    n = len(data)
+    cut = data[: int(rng.integers(1, n))]
+    flipped = bytearray(data)
+    for k in rng.integers(0, n, 40):
+        flipped[k] = int(rng.integers(0, 256))
+    lines = data.split(b"\n")
+    worded = b"\n".join(line.replace(b",", b",oops", 1) if i % 7 == 3 else line
+                        for i, line in enumerate(lines))
+    return [b"", lines[0] + b"\n", cut, bytes(flipped), worded, data[::-1][:5000]]
+
+
+@pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")
+def test_damaged_files_give_exit_0_or_2_never_a_traceback(tmp_path: Path, capsys) -> None:
+    rng = np.random.default_rng(11)
+    ride = synth.simulated("paper", 100, 1, 20.0)
+    good = synth.write_gopro(tmp_path / "g", ride)
+    phone = synth.write_sensor_logger(tmp_path / "p", ride, as_zip=False, platform="ios")
+    generic = synth.write_generic(tmp_path / "generic.csv", ride)
+    cols = "t=ms:time,ax=g:AccX,ay=g:AccY,az=g:AccZ,gx=dps:GyrX,gy=dps:GyrY,gz=dps:GyrZ,v=kmh:Speed"
+    cases: list[tuple[list[Path], list[str]]] = []
+    for k, target in enumerate(good):
+        for j, data in enumerate(_mutations(target.read_bytes(), rng)):
+            folder = tmp_path / f"g{k}{j}"
+            folder.mkdir()
+            files = [shutil_copy(f, folder) for f in good]
+            files[k].write_bytes(data)
+            cases.append((files, []))
+    for name in ("Gravity.csv", "Gyroscope.csv", "Location.csv", "Metadata.csv"):
+        data = (phone / name).read_bytes()
+        for j, bad in enumerate(_mutations(data, rng)):
+            folder = tmp_path / f"p{name}{j}"
+            folder.mkdir()
+            files = [shutil_copy(f, folder) for f in sorted(phone.glob("*.csv"))]
+            (folder / name).write_bytes(bad)
+            cases.append((files, []))
+    for j, bad in enumerate(_mutations(generic.read_bytes(), rng)):
+        path = tmp_path / f"generic{j}.csv"
+        path.write_bytes(bad)
+        cases.append(([path], ["--format", "csv", "--columns", cols]))
+    codes = []
+    for i, (files, extra) in enumerate(cases):
+        out = tmp_path / f"out{i}.mcap"
+        code = main(["import", *map(str, files), *extra, "--out", str(out)])
+        assert code in (0, 2)
+        err = capsys.readouterr().err
+        assert "Traceback" not in err
+        if code == 2:
+            assert len(err.strip().splitlines()) == 1 and not out.exists()
+        codes.append(code)
+    assert 0 in codes and 2 in codes
+
+
+def shutil_copy(src: Path, folder: Path) -> Path:
+    import shutil
+
+    return Path(shutil.copy(src, folder))
