@@ -272,6 +272,44 @@ def gps_clock_offset(imu_t: np.ndarray, gps: Gps | None, repairs: Repairs,
     return 0
 
 
+#: A measured GPS lag beyond this is a clock offset and is corrected; within it, it is the
+#: receiver's own smoothing (plus the hold) and is only reported.
+MAX_GPS_LAG_S = 1.0
+#: The lags searched by :func:`measure_gps_lag`, s either way.
+GPS_LAG_SEARCH_S = 10.0
+
+
+def measure_gps_lag(t: np.ndarray, forward_mps2: np.ndarray, gps: Gps, offset_ns: int
+                    ) -> tuple[float, float] | None:
+    """How late (s) the GPS speed's changes come after the IMU's forward acceleration, and
+    the correlation there: d(speed)/dt against the forward acceleration on a 0.1 s grid,
+    shifted by −10 … +10 s.  None when there is too little to tell."""
+    ok = gps.valid & np.isfinite(gps.speed_mps)
+    gt = gps.time_ns[ok] + offset_ns
+    if gt.size < 20:
+        return None
+    lo, hi = max(t[0], gt[0]), min(t[-1], gt[-1])
+    step = 100_000_000
+    if hi - lo < 60 * step:
+        return None
+    grid = np.arange(lo, hi, step)
+    v = _lowpass(np.interp(grid, gt, gps.speed_mps[ok])[:, None], grid, 1.0)[:, 0]
+    dv = np.gradient(v, step * 1e-9)
+    acc = np.interp(grid, t, _lowpass(forward_mps2[:, None], t, 1.0)[:, 0])
+    kmax = min(int(GPS_LAG_SEARCH_S * 1e9 / step), grid.size // 3)
+    best = (-2.0, 0)
+    for k in range(-kmax, kmax + 1):
+        x, y = (dv[k:], acc[:acc.size - k]) if k >= 0 else (dv[:k], acc[-k:])
+        if x.size < 30 or np.std(x) == 0 or np.std(y) == 0:
+            continue
+        c = float(np.corrcoef(x, y)[0, 1])
+        if c > best[0]:
+            best = (c, k)
+    if best[0] <= -1.0:
+        return None
+    return best[1] * step * 1e-9, best[0]
+
+
 # -- mounting ------------------------------------------------------------------------------
 
 
@@ -464,14 +502,30 @@ def prepare(log: SourceLog, *, config: Config, rotation: str | None = None,
     else:
         speed, stale, source = gps_speed(t, gps, repairs, offset_ns=offset)
     has_speed = source.startswith("GPS speed")
-    if rotation is not None:
-        rot = rotation_from_text(rotation)
-    elif (given := rotation_from_config(config)) is not None:
-        rot = given
-    elif log.body_axes:
-        rot = Rotation(np.eye(3), "identity (the data set's sensor axes are its body axes)")
-    else:
-        rot = find_rotation(t, a, g, speed, stale, has_speed)
+    def choose_rotation() -> Rotation:
+        if rotation is not None:
+            return rotation_from_text(rotation)
+        if (given := rotation_from_config(config)) is not None:
+            return given
+        if log.body_axes:
+            return Rotation(np.eye(3), "identity (the data set's sensor axes are its body axes)")
+        return find_rotation(t, a, g, speed, stale, has_speed)
+
+    rot = choose_rotation()
+    if has_speed and gps is not None and gps_offset_s is None:
+        lag = measure_gps_lag(t, a @ rot.matrix[0], gps, offset)
+        if lag is not None:
+            lag_s, corr = lag
+            repairs.notes.append(f"GPS speed lags the IMU's acceleration by {lag_s:+.2f} s "
+                                 f"(cross-correlation {corr:.2f})")
+            if abs(lag_s) > MAX_GPS_LAG_S and corr > 0.3:
+                offset -= round(lag_s * 1e9)
+                repairs.add("GPS clock offset (measured by cross-correlation): corrected", 1)
+                repairs.notes.append(f"GPS clock shifted by {-lag_s:+.2f} s (more than "
+                                     f"{MAX_GPS_LAG_S:g} s is a clock offset, not receiver "
+                                     "lag; use --gps-offset S to set it yourself)")
+                speed, stale, source = gps_speed(t, gps, Repairs(), offset_ns=offset)
+                rot = choose_rotation()
     r = rot.matrix
     status = np.where(stale, np.uint8(Status.SPEED_STALE), np.uint8(0)).astype(np.uint8)
     return Prepared(t, a @ r.T, g @ r.T, speed, status, rot, repairs, source, log.truth)

@@ -293,3 +293,18 @@ def shutil_copy(src: Path, folder: Path) -> Path:
     import shutil
 
     return Path(shutil.copy(src, folder))
+
+
+def test_a_gps_clock_offset_is_measured_and_corrected(tmp_path: Path, ride, capsys) -> None:
+    files = synth.write_gopro(tmp_path, ride)
+    lines = files[2].read_text().splitlines()  # the GPS file 3 s late (another tool's clock)
+    files[2].write_text("\n".join([lines[0]] + [
+        ",".join([f"{float(r.split(',')[0]) + 3000.0:.3f}", *r.split(",")[1:]])
+        for r in lines[1:]]) + "\n")
+    out = tmp_path / "o.mcap"
+    assert main(["import", *map(str, files), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "GPS clock offset (measured by cross-correlation): corrected: 1" in text
+    shift = float(text.split("GPS clock shifted by ")[1].split(" s")[0])
+    assert shift == pytest.approx(-3.0, abs=0.3)
+    assert _angle_deg(_rotation(out), synth.CAMERA.T) < 5.0
