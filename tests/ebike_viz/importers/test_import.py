@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from ebike_viz.cli import main
 from firmware_bridge.decoders import make_decoder
@@ -308,3 +310,31 @@ def test_a_gps_clock_offset_is_measured_and_corrected(tmp_path: Path, ride, caps
     shift = float(text.split("GPS clock shifted by ")[1].split(" s")[0])
     assert shift == pytest.approx(-3.0, abs=0.3)
     assert _angle_deg(_rotation(out), synth.CAMERA.T) < 5.0
+
+
+@settings(derandomize=True, max_examples=60, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(sizes=st.lists(st.integers(1, 400), min_size=1, max_size=6),
+       cuts=st.lists(st.integers(0, 200_000), max_size=12), seed=st.integers(0, 2**32 - 1))
+def test_tables_round_trip_however_the_stream_is_cut(sizes, cuts, seed) -> None:
+    rng = np.random.default_rng(seed)
+    cols = []
+    stream = b""
+    t0 = 0
+    for seq, n in enumerate(sizes):
+        t = t0 + np.cumsum(rng.integers(1, 10**7, n))
+        t0 = int(t[-1])
+        a, g = rng.normal(0, 10, (n, 3)), rng.normal(0, 3, (n, 3))
+        v, s = rng.random(n) * 10, rng.integers(0, 8, n).astype(np.uint8)
+        cols.append((t, a, g, v, s))
+        stream += encode_table(seq, t, a, g, v, s)
+    dec = make_decoder("imu-table")
+    pieces = np.split(np.frombuffer(stream, np.uint8), sorted(c % (len(stream) + 1) for c in cuts))
+    out = [dec.feed(p.tobytes()).samples for p in pieces]
+    assert dec.flush() == 0 and dec.counters.bad_frames == 0
+    got_t = np.concatenate([o.time_ns for o in out])
+    assert np.array_equal(got_t, np.concatenate([c[0] for c in cols]))
+    got_a = np.concatenate([o.accel_mps2 for o in out])
+    assert np.array_equal(got_a, np.concatenate([c[1] for c in cols]).astype(np.float32))
+    got_s = np.concatenate([o.status for o in out])
+    assert np.array_equal(got_s, np.concatenate([c[4] for c in cols]))
