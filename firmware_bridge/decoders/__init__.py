@@ -214,8 +214,8 @@ def _accepted(factory: DecoderFactory, options: dict[str, Any]) -> dict[str, Any
 
 
 def _load_builtins() -> None:
-    # the built-in protocols register themselves: "ebike-v1", "vesc"
-    from firmware_bridge.decoders import ebike_v1, vesc  # noqa: F401
+    # the built-in protocols register themselves: "ebike-v1", "vesc", "imu-table"
+    from firmware_bridge.decoders import ebike_v1, imu_table, vesc  # noqa: F401
 
     for ep in importlib_metadata.entry_points(group=ENTRY_POINT_GROUP):
         if ep.name not in _REGISTRY:
