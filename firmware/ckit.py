@@ -10,8 +10,10 @@ script; shaped so that a simulator can use the C observer as its firmware
 
 ``variant`` is ``float`` (the default firmware build), ``double``
 (``-DEBIKE_USE_DOUBLE``) or either with ``-fault`` appended, which builds
-with ``-DEBIKE_FAULT_FLIP_CENTRIPETAL`` (a deliberately wrong sign, for the
-test that proves the agreement test can fail).  No I/O beyond running the
+with ``-DEBIKE_FAULT_FLIP_CENTRIPETAL`` (a deliberately wrong sign in both
+estimators' centripetal terms, for the tests that prove the agreement tests can
+fail).  ``kit.improved(config)`` is the improved estimator (``CImproved``), with
+the same ``step``/``run``/``process``.  No I/O beyond running the
 compiler; errors are :class:`CKitError`.
 """
 
@@ -27,8 +29,10 @@ from pathlib import Path
 import numpy as np
 
 FIRMWARE_DIR = Path(__file__).resolve().parent
-SOURCES = ("ebike_link.c", "ebike_estimator.c", "ebike_wire.c", "host/ebike_abi.c")
-HEADERS = ("ebike_real.h", "ebike_link.h", "ebike_estimator.h", "ebike_wire.h")
+SOURCES = ("ebike_link.c", "ebike_estimator.c", "ebike_improved.c", "ebike_wire.c",
+           "host/ebike_abi.c")
+HEADERS = ("ebike_real.h", "ebike_math.h", "ebike_link.h", "ebike_estimator.h",
+           "ebike_improved.h", "ebike_wire.h")
 #: The flags the kit must compile cleanly with (issue 13), plus what a shared library needs.
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
 VARIANTS = {
@@ -83,8 +87,8 @@ def compile_program(sources: list[Path], out: Path, *, defines: tuple[str, ...] 
     if cc is None:
         raise CKitError("no C compiler found (set CC, or install cc/gcc/clang)")
     cmd = [cc, *STRICT_FLAGS, *defines, f"-I{FIRMWARE_DIR}", *map(str, sources),
-           str(FIRMWARE_DIR / "ebike_estimator.c"), str(FIRMWARE_DIR / "ebike_wire.c"),
-           "-o", str(out), "-lm"]
+           str(FIRMWARE_DIR / "ebike_estimator.c"), str(FIRMWARE_DIR / "ebike_improved.c"),
+           str(FIRMWARE_DIR / "ebike_wire.c"), "-o", str(out), "-lm"]
     run = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if run.returncode != 0:
         raise CKitError(f"{' '.join(cmd)} failed:\n{run.stdout}{run.stderr}")
@@ -118,6 +122,35 @@ def _config_struct(real: type) -> type[ctypes.Structure]:
         ]
 
     return CConfig
+
+
+IMPROVED_FIELDS = (
+    "bias_time_constant_s", "still_gyro_spread_radps", "still_block_s", "bias_min_weight",
+    "bias_integral_gain", "level_calibration_s", "roll_pitch_pole_radius_rad_s",
+    "speed_pole_radius_rad_s", "angular_accel_lowpass_hz", "rejection_time_constant_s",
+    "rejection_scale_mps2", "stale_speed_window_s", "stale_speed_clip_mps",
+    "startup_pole_radius_rad_s", "startup_average_s", "startup_fast_s", "startup_blend_s",
+    "yaw_lowpass_hz", "accel_process_noise", "accel_meas_var", "speed_meas_var",
+)
+CAL_STATES = ("calibrating", "calibrated", "given")  # EBIKE_CAL_*
+CAL_HAS_LEVEL_T = 0x01
+CAL_HAS_BIAS_T = 0x02
+
+
+def _improved_structs(real: type) -> tuple[type[ctypes.Structure], type[ctypes.Structure]]:
+    r = ctypes.c_float if real is np.float32 else ctypes.c_double
+
+    class CImprovedConfig(ctypes.Structure):
+        _fields_ = [*((name, r) for name in IMPROVED_FIELDS), ("gyro_bias_radps", r * 3)]
+
+    class CCalibration(ctypes.Structure):
+        _fields_ = [
+            ("gyro_bias_radps", r * 3), ("rotation", r * 9), ("bias_samples", ctypes.c_uint32),
+            ("level_samples", ctypes.c_uint32), ("level_t_us", ctypes.c_uint32),
+            ("bias_t_us", ctypes.c_uint32), ("state", ctypes.c_uint8), ("flags", ctypes.c_uint8),
+        ]
+
+    return CImprovedConfig, CCalibration
 
 
 class CLink(ctypes.Structure):
@@ -165,6 +198,8 @@ class Layout:
     observer_size: int  # sizeof(ebike_observer): the RAM of one observer
     coef_offset: int  # bytes of ebike_observer before its step-coefficient slots
     coef_size: int  # sizeof(ebike_step_coef), one slot
+    improved_size: int  # sizeof(ebike_improved): the RAM of one improved estimator
+    calibration_offset: int  # offsetof(ebike_improved, cal)
 
 
 class CKit:
@@ -181,12 +216,15 @@ class CKit:
         if real is None:
             raise CKitError(f"sizeof(ebike_real) = {real_size}")
         self.layout = Layout(real, sample_dtype(real), outputs_dtype(real), lib.ebike_abi_size(4),
-                             lib.ebike_abi_size(9), lib.ebike_abi_size(11))
+                             lib.ebike_abi_size(9), lib.ebike_abi_size(11),
+                             lib.ebike_abi_size(12), lib.ebike_abi_size(15))
         self.Config = _config_struct(real)
+        self.ImprovedConfig, self.Calibration = _improved_structs(real)
         expected = {1: ctypes.sizeof(self.Config), 2: self.layout.sample.itemsize,
                     3: self.layout.outputs.itemsize, 5: ctypes.sizeof(CLink),
                     6: ctypes.sizeof(CHello), 7: ctypes.sizeof(CSensor),
-                    8: ctypes.sizeof(CEstimate), 10: ctypes.sizeof(CMount)}
+                    8: ctypes.sizeof(CEstimate), 10: ctypes.sizeof(CMount),
+                    13: ctypes.sizeof(self.ImprovedConfig), 14: ctypes.sizeof(self.Calibration)}
         for what, size in expected.items():
             if lib.ebike_abi_size(what) != size:
                 raise CKitError(f"struct {what}: C has {lib.ebike_abi_size(what)} bytes, "
@@ -198,6 +236,18 @@ class CKit:
         lib.ebike_observer_step.argtypes = [vp, vp, vp]
         lib.ebike_observer_run.restype = _SIZE_T
         lib.ebike_observer_run.argtypes = [vp, _SIZE_T, vp, vp]
+        lib.ebike_improved_init.restype = ctypes.c_int
+        lib.ebike_improved_init.argtypes = [vp, ctypes.POINTER(self.Config),
+                                            ctypes.POINTER(self.ImprovedConfig),
+                                            ctypes.POINTER(self.Calibration)]
+        lib.ebike_improved_set_calibration.restype = ctypes.c_int
+        lib.ebike_improved_set_calibration.argtypes = [vp, ctypes.POINTER(self.Calibration)]
+        lib.ebike_improved_step.restype = None
+        lib.ebike_improved_step.argtypes = [vp, vp, vp]
+        lib.ebike_improved_run_flags.restype = _SIZE_T
+        lib.ebike_improved_run_flags.argtypes = [vp, _SIZE_T, vp, vp, vp]
+        lib.ebike_improved_reset.restype = None
+        lib.ebike_improved_reset.argtypes = [vp]
         lib.ebike_step_coef_compute.restype = None
         lib.ebike_step_coef_compute.argtypes = [vp, ctypes.c_uint32, vp]
         lib.ebike_observer_reset.restype = None
@@ -327,6 +377,52 @@ class CKit:
                  ) -> CObserver:
         return CObserver(self, self.config(config, nominal_step_us=nominal_step_us))
 
+    def improved_config(self, config: object | None = None) -> ctypes.Structure:
+        """``ebike_improved_config`` from an ``ebike_viz.config.Config``'s ``[improved]``."""
+        if config is None:
+            from ebike_viz.config import Config
+
+            config = Config()
+        imp = config.improved
+        bias = (imp.gyro_bias_forward_radps, imp.gyro_bias_left_radps, imp.gyro_bias_up_radps)
+        c = self.ImprovedConfig(*(getattr(imp, name) for name in IMPROVED_FIELDS))
+        c.gyro_bias_radps[:] = bias
+        return c
+
+    def calibration(self, cal: object) -> ctypes.Structure:
+        """``ebike_calibration`` from an ``ebike_viz.estimators.improved.Calibration``
+        (times taken mod 2^32 µs, as the firmware's clock)."""
+        c = self.Calibration()
+        c.gyro_bias_radps[:] = [float(x) for x in np.reshape(cal.gyro_bias_radps, 3)]
+        c.rotation[:] = [float(x) for x in np.reshape(cal.rotation, 9)]
+        c.bias_samples, c.level_samples = int(cal.bias_samples), int(cal.samples)
+        c.state = CAL_STATES.index(cal.state)
+        if cal.time_ns is not None:
+            c.level_t_us, c.flags = (cal.time_ns // 1000) % (1 << 32), c.flags | CAL_HAS_LEVEL_T
+        if cal.bias_time_ns is not None:
+            c.bias_t_us, c.flags = (cal.bias_time_ns // 1000) % (1 << 32), c.flags | CAL_HAS_BIAS_T
+        return c
+
+    def improved(self, config: object | None = None, *, calibration: object | None = None
+                 ) -> CImproved:
+        """An ``ebike_improved`` set up as ``ImprovedEstimator(config, calibration=...)``: a
+        given calibration, else ``[improved] mount_calibration = "given"``'s, else none."""
+        if config is None:
+            from ebike_viz.config import Config
+
+            config = Config()
+        if calibration is None and config.improved.mount_calibration == "given":
+            from ebike_viz.estimators.improved import Calibration
+
+            imp = config.improved
+            calibration = Calibration.given(
+                roll_deg=imp.mount_roll_deg, pitch_deg=imp.mount_pitch_deg,
+                yaw_deg=imp.mount_yaw_deg,
+                gyro_bias_radps=(imp.gyro_bias_forward_radps, imp.gyro_bias_left_radps,
+                                 imp.gyro_bias_up_radps))
+        cal = None if calibration is None else self.calibration(calibration)
+        return CImproved(self, self.config(config), self.improved_config(config), cal)
+
 
 class CObserver:
     """An ``ebike_observer`` in host memory: ``step`` one sample or ``run`` many."""
@@ -384,6 +480,86 @@ class CObserver:
             raise CKitError(f"sample is {s.dtype}, this build takes {self.kit.layout.sample}")
         out = np.zeros(1, self.kit.layout.outputs)
         self.kit.lib.ebike_observer_step(self._mem, s.ctypes.data, out.ctypes.data)
+        return out[0]
+
+
+class CImproved:
+    """An ``ebike_improved`` in host memory: ``step`` one sample, ``run`` or ``process`` many."""
+
+    def __init__(self, kit: CKit, config: object, icfg: object, cal: object | None) -> None:
+        self.kit = kit
+        self._mem_array = np.zeros(-(-kit.layout.improved_size // 8), np.float64)
+        self._mem = self._mem_array.ctypes.data
+        rc = kit.lib.ebike_improved_init(self._mem, ctypes.byref(config), ctypes.byref(icfg),
+                                         None if cal is None else ctypes.byref(cal))
+        if rc != 0:
+            raise CKitError(f"ebike_improved_init returned {rc}")
+        self._last_segment: int | None = None
+        self.flags = np.zeros(0, np.uint8)  # of the last run: bit 0 still, bit 1 calibrating
+
+    def reset(self) -> None:
+        """The next sample restarts the filter; the calibration stays."""
+        self.kit.lib.ebike_improved_reset(self._mem)
+        self._last_segment = None
+
+    @property
+    def calibration_struct(self) -> ctypes.Structure:
+        """A copy of the estimator's ``ebike_calibration``."""
+        return self.kit.Calibration.from_buffer_copy(
+            ctypes.string_at(self._mem + self.kit.layout.calibration_offset,
+                             ctypes.sizeof(self.kit.Calibration)))
+
+    @property
+    def calibration(self) -> object:
+        """The calibration as an ``ebike_viz.estimators.improved.Calibration`` (times: the
+        firmware's µs clock, in ns)."""
+        from ebike_viz.estimators.improved import Calibration
+
+        c = self.calibration_struct
+        return Calibration(
+            np.array(c.gyro_bias_radps[:], float), np.array(c.rotation[:], float).reshape(3, 3),
+            CAL_STATES[c.state], c.level_t_us * 1000 if c.flags & CAL_HAS_LEVEL_T else None,
+            int(c.level_samples), int(c.bias_samples),
+            c.bias_t_us * 1000 if c.flags & CAL_HAS_BIAS_T else None)
+
+    def set_calibration(self, cal: object) -> None:
+        """``ebike_improved_set_calibration`` with a ``Calibration``."""
+        rc = self.kit.lib.ebike_improved_set_calibration(
+            self._mem, ctypes.byref(self.kit.calibration(cal)))
+        if rc != 0:
+            raise CKitError(f"ebike_improved_set_calibration returned {rc}")
+
+    def run(self, samples: np.ndarray) -> np.ndarray:
+        """Step through ``samples`` (``sample_dtype``); one outputs row per sample.  The
+        per-sample still/calibrating flags are left in ``self.flags``."""
+        if samples.dtype != self.kit.layout.sample:
+            raise CKitError(f"samples are {samples.dtype}, this build takes {self.kit.layout.sample}")
+        samples = np.ascontiguousarray(samples)
+        n = samples.shape[0]
+        out = np.zeros(n, self.kit.layout.outputs)
+        self.flags = np.zeros(n, np.uint8)
+        self.kit.lib.ebike_improved_run_flags(self._mem, n, samples.ctypes.data, out.ctypes.data,
+                                              self.flags.ctypes.data)
+        return out
+
+    def process(self, chunk: object) -> dict[str, np.ndarray]:
+        """As :meth:`CObserver.process`, plus the ``still`` and ``calibrating`` columns."""
+        rows = c_samples(chunk, self.kit.layout.real, prev_segment=self._last_segment)
+        segment = np.asarray(chunk.segment)
+        if segment.size:
+            self._last_segment = int(segment[-1])
+        cols = estimate_columns(self.run(rows))
+        cols["still"] = (self.flags & 1) != 0
+        cols["calibrating"] = (self.flags & 2) != 0
+        return cols
+
+    def step(self, sample: np.ndarray) -> np.ndarray:
+        """One sample through ``ebike_improved_step``."""
+        s = np.ascontiguousarray(np.reshape(sample, 1))
+        if s.dtype != self.kit.layout.sample:
+            raise CKitError(f"sample is {s.dtype}, this build takes {self.kit.layout.sample}")
+        out = np.zeros(1, self.kit.layout.outputs)
+        self.kit.lib.ebike_improved_step(self._mem, s.ctypes.data, out.ctypes.data)
         return out[0]
 
 

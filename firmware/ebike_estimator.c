@@ -4,6 +4,7 @@
  * docs/firmware.md). Portable C99, no malloc, libm only.
  */
 #include "ebike_estimator.h"
+#include "ebike_math.h"
 
 #include <string.h>
 
@@ -49,17 +50,17 @@ static real c_abs2(cplx a) { return a.re * a.re + a.im * a.im; }
  * the double one within 1e-5 relative, and the angles to the Python's).
  */
 #ifdef EBIKE_USE_DOUBLE
-static void r_sincos(real x, real *s, real *c)
+void ebike_sincos(real x, real *s, real *c)
 {
     *s = sin(x);
     *c = cos(x);
 }
 
-static real r_expm1(real x) { return expm1(x); }
-static real r_exp(real x) { return exp(x); }
-static real r_atan2(real y, real x) { return atan2(y, x); }
+real ebike_expm1(real x) { return expm1(x); }
+real ebike_exp(real x) { return exp(x); }
+real ebike_atan2(real y, real x) { return atan2(y, x); }
 #else
-static void r_sincos(real x, real *s, real *c)
+void ebike_sincos(real x, real *s, real *c)
 {
     /* x = k pi/2 + r, |r| <= pi/4, pi/2 in three parts (Cody-Waite; k exact up to 2^16) */
     real fk = x * R(0.636619772367581343) + (x >= 0 ? R(0.5) : R(-0.5));
@@ -82,7 +83,7 @@ static void r_sincos(real x, real *s, real *c)
 
 /* e^x: x = k ln 2 + r, |r| <= ln 2 / 2, Taylor to r^7 (truncation below 5e-9), times 2^k put
  * straight into the exponent bits (in two halves, so that k down to -149 gives denormals). */
-static real r_exp(real x)
+real ebike_exp(real x)
 {
     real fk, r, p, scale;
     long k;
@@ -106,14 +107,14 @@ static real r_exp(real x)
     return p * scale;
 }
 
-static real r_expm1(real x)
+real ebike_expm1(real x)
 {
     if (R_FABS(x) < R(0.5)) { /* Taylor to x^8: truncation below 2e-8 relative */
         return x * (R(1.0) + x * (R(0.5) + x * (R(1.0) / R(6.0) + x * (R(1.0) / R(24.0) +
                x * (R(1.0) / R(120.0) + x * (R(1.0) / R(720.0) + x * (R(1.0) / R(5040.0) +
                x * (R(1.0) / R(40320.0)))))))));
     }
-    return r_exp(x) - R(1.0); /* |e^x - 1| > 0.39: no cancellation */
+    return ebike_exp(x) - R(1.0); /* |e^x - 1| > 0.39: no cancellation */
 }
 
 /*
@@ -123,7 +124,7 @@ static real r_expm1(real x)
  * (truncation below 2e-10) and the octant. Absolute error about 1e-7 rad (1 to 2 ulp
  * of pi).
  */
-static real r_atan2(real y, real x)
+real ebike_atan2(real y, real x)
 {
     real ax = R_FABS(x), ay = R_FABS(y), a, t, t2, r;
     int reduced;
@@ -152,8 +153,8 @@ static real r_atan2(real y, real x)
 /* e^z */
 static cplx c_exp(cplx z)
 {
-    real m = r_exp(z.re), s, c;
-    r_sincos(z.im, &s, &c);
+    real m = ebike_exp(z.re), s, c;
+    ebike_sincos(z.im, &s, &c);
     return cx(m * c, m * s);
 }
 
@@ -162,9 +163,9 @@ static cplx c_exp(cplx z)
 static cplx c_expm1(cplx z)
 {
     real s, c, cos_y;
-    r_sincos(R(0.5) * z.im, &s, &c);
+    ebike_sincos(R(0.5) * z.im, &s, &c);
     cos_y = R(1.0) - R(2.0) * s * s;
-    return cx(r_expm1(z.re) * cos_y - R(2.0) * s * s, r_exp(z.re) * R(2.0) * s * c);
+    return cx(ebike_expm1(z.re) * cos_y - R(2.0) * s * s, ebike_exp(z.re) * R(2.0) * s * c);
 }
 
 /* phi(lambda, h) = (e^{lambda h} - 1) / lambda */
@@ -404,7 +405,7 @@ void ebike_step_coef_compute(const ebike_observer *obs, uint32_t step_us, ebike_
     int j;
     c->step_us = step_us;
     /* e^{lambda h} - 1, not e^{lambda h}: see the recurrences in ebike_observer_step. */
-    c->em1_r = r_expm1(obs->mu_r * h);
+    c->em1_r = ebike_expm1(obs->mu_r * h);
     c->phi_r = c->em1_r / obs->mu_r;
     c->em1_c = c_expm1(c_scale(obs->mu_c, h));
     c->phi_c = c_div(c->em1_c, obs->mu_c);
@@ -558,8 +559,8 @@ void ebike_observer_step(ebike_observer *obs, const ebike_sample *s, ebike_outpu
      * psi = atan2(-g3, sqrt(g1^2 + g2^2)) (docs/observer.md, section 1). */
     r12sq = x[0] * x[0] + x[1] * x[1];
     r12 = R_SQRT(r12sq);
-    out->roll_rad = r_atan2(x[1], -x[0]);
-    out->pitch_rad = r_atan2(-x[2], r12);
+    out->roll_rad = ebike_atan2(x[1], -x[0]);
+    out->pitch_rad = ebike_atan2(-x[2], r12);
     /* Eq. (16) with c_theta = -g1/r12, s_theta = g2/r12, c_psi = r12/|g|: no sin or cos. */
     if (r12sq > 0) {
         out->yaw_rate_radps = -(w1 * x[0] + w2 * x[1]) * R_SQRT(r12sq + x[2] * x[2]) / r12sq;

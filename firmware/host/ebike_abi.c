@@ -6,10 +6,27 @@
 #include <stddef.h>
 
 #include "../ebike_estimator.h"
+#include "../ebike_improved.h"
 #include "../ebike_link.h"
 #include "../ebike_wire.h"
 
 size_t ebike_abi_size(int what);
+size_t ebike_improved_run_flags(ebike_improved *est, size_t n, const ebike_sample *samples,
+                                ebike_outputs *outs, unsigned char *flags);
+
+/* ebike_improved_run plus two per-sample flags the outputs struct has no room for:
+ * bit 0 the sample was taken for a standstill, bit 1 the mount is still being calibrated. */
+size_t ebike_improved_run_flags(ebike_improved *est, size_t n, const ebike_sample *samples,
+                                ebike_outputs *outs, unsigned char *flags)
+{
+    size_t i;
+    for (i = 0; i < n; i++) {
+        ebike_improved_step(est, &samples[i], &outs[i]);
+        flags[i] = (unsigned char)((est->still ? 1u : 0u) |
+                                   (est->cal.state == EBIKE_CAL_CALIBRATING ? 2u : 0u));
+    }
+    return n;
+}
 
 size_t ebike_abi_size(int what)
 {
@@ -26,6 +43,10 @@ size_t ebike_abi_size(int what)
     case 9: return offsetof(ebike_observer, coef);
     case 10: return sizeof(ebike_mount);
     case 11: return sizeof(ebike_step_coef);
+    case 12: return sizeof(ebike_improved);
+    case 13: return sizeof(ebike_improved_config);
+    case 14: return sizeof(ebike_calibration);
+    case 15: return offsetof(ebike_improved, cal);
     default: return 0;
     }
 }
