@@ -8,10 +8,14 @@
  * (protocol 1.1) and ESTIMATE. HELLO first after boot, then once a second.
  *
  * Build with -DEXAMPLE_NO_ESTIMATOR or -DEXAMPLE_NO_LINK to measure the
- * flash of each part alone (firmware/Makefile, target size).
+ * flash of each part alone (firmware/Makefile, target size). -DEXAMPLE_IMPROVED
+ * runs the improved estimator instead of the paper's observer, -DEXAMPLE_BOTH
+ * both: the improved one commands the motor, the paper's goes on the wire as
+ * ESTIMATE (what a host's paper shadow checks).
  */
 #include "board.h"
 #include "ebike_estimator.h"
+#include "ebike_improved.h"
 #include "ebike_link.h"
 #include "ebike_wire.h"
 
@@ -21,8 +25,19 @@
 #define STALE_AFTER_US 500000u
 #define FIRMWARE_VERSION 0x0100u
 
+#if defined(EXAMPLE_BOTH) && !defined(EXAMPLE_IMPROVED)
+#define EXAMPLE_IMPROVED
+#endif
+#if defined(EXAMPLE_IMPROVED) && !defined(EXAMPLE_BOTH)
+#define EXAMPLE_NO_PAPER
+#endif
 #ifndef EXAMPLE_NO_ESTIMATOR
+#ifndef EXAMPLE_NO_PAPER
 static ebike_observer observer; /* static: 424 bytes (float build) off the stack */
+#endif
+#ifdef EXAMPLE_IMPROVED
+static ebike_improved improved; /* static: sizeof in docs/firmware.md */
+#endif
 #endif
 #ifndef EXAMPLE_NO_LINK
 static ebike_link link;
@@ -75,11 +90,25 @@ int main(void)
 #ifndef EXAMPLE_NO_ESTIMATOR
     ebike_config_default(&cfg); /* then the bike's own masses, l, limits */
     cfg.nominal_step_us = 1000000u / SAMPLE_RATE_HZ;
+#ifndef EXAMPLE_NO_PAPER
     rc = ebike_observer_init(&observer, &cfg);
     if (rc != EBIKE_OK) {
         board_fault(rc);
         return 1;
     }
+#endif
+#ifdef EXAMPLE_IMPROVED
+    {
+        ebike_improved_config icfg;
+        ebike_improved_config_default(&icfg);
+        /* NULL: calibrate at the first standstill; a stored ebike_calibration instead skips it */
+        rc = ebike_improved_init(&improved, &cfg, &icfg, NULL);
+        if (rc != EBIKE_OK) {
+            board_fault(rc);
+            return 1;
+        }
+    }
+#endif
     ebike_mount_default(&mount); /* chip +x forward, +y left, +z up */
 #else
     (void)cfg;
@@ -113,7 +142,16 @@ int main(void)
 #ifndef EXAMPLE_NO_ESTIMATOR
         /* The observer takes the wire's values: counts, mm/s, the same t_us. */
         if (ebike_wire_sample(&msg, imu.t_us, &mount, &sample) == 0) {
+#ifdef EXAMPLE_BOTH
+            ebike_outputs mine;
+            ebike_improved_step(&improved, &sample, &mine);
             ebike_observer_step(&observer, &sample, &out);
+            out.motor_force_N = mine.motor_force_N; /* the improved one drives */
+#elif defined(EXAMPLE_IMPROVED)
+            ebike_improved_step(&improved, &sample, &out);
+#else
+            ebike_observer_step(&observer, &sample, &out);
+#endif
             board_motor_set_force(out.motor_force_N);
             msg.motor_force_dN = ebike_wire_force_dN(out.motor_force_N);
             if (out.motor_force_N != 0.0f) {
