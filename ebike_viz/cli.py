@@ -148,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
                                "disconnect[=S] (see docs/simulator.md)")
     simulate.add_argument("--assist", choices=["observer", "truth", "off"], default="observer",
                           help="what the simulated firmware assists from (default observer)")
+    simulate.add_argument("--firmware", choices=["python", "c"], default="python",
+                          help="the bike's firmware: the Python observer, or the C kit (firmware/, "
+                               "built with the system compiler) as estimator and link")
     simulate.add_argument("--truth", type=Path, metavar="FILE.csv",
                           help="truth CSV path (default: beside --out)")
     simulate.add_argument("--force", action="store_true",
@@ -354,6 +357,7 @@ def cmd_simulate(args: argparse.Namespace, config: Config, stop: threading.Event
         args.scenario, duration_s=args.duration, rate_hz=args.rate, seed=args.seed,
         out=args.out, pty=args.pty, tcp_port=args.tcp, tcp_host=args.host, faults=args.faults,
         config=config, assist_mode=args.assist, truth=args.truth, force=args.force,
+        firmware=args.firmware,
     )
 
 

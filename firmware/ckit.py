@@ -185,6 +185,13 @@ class CMount(ctypes.Structure):
     _fields_ = [("axis", ctypes.c_uint8 * 3), ("sign", ctypes.c_int8 * 3)]
 
 
+#: ``ebike_sensor_msg`` and ``ebike_estimate_msg`` as numpy records (the C layouts).
+SENSOR_MSG_DTYPE = np.dtype([("acc", "<i2", (3,)), ("gyr", "<i2", (3,)),
+                             ("wheel_speed_mm_s", "<u2"), ("wheel_ticks", "<u2"),
+                             ("motor_force_dN", "<i2"), ("ranges", "u1"), ("status", "u1")])
+ESTIMATE_MSG_DTYPE = np.dtype([("g_s_mm_s2", "<i2", (3,)), ("a_lpf_mm_s2", "<i2"),
+                               ("v_mm_s", "<i2"), ("accel_mm_s2", "<i2"), ("roll_cdeg", "<i2"),
+                               ("pitch_cdeg", "<i2")])
 _FRAME_MAX = 259
 _SIZE_T = ctypes.c_size_t
 _U8P = ctypes.POINTER(ctypes.c_uint8)
@@ -225,6 +232,9 @@ class CKit:
                     6: ctypes.sizeof(CHello), 7: ctypes.sizeof(CSensor),
                     8: ctypes.sizeof(CEstimate), 10: ctypes.sizeof(CMount),
                     13: ctypes.sizeof(self.ImprovedConfig), 14: ctypes.sizeof(self.Calibration)}
+        if SENSOR_MSG_DTYPE.itemsize != ctypes.sizeof(CSensor) or \
+                ESTIMATE_MSG_DTYPE.itemsize != ctypes.sizeof(CEstimate):
+            raise CKitError("SENSOR_MSG_DTYPE / ESTIMATE_MSG_DTYPE do not match the C structs")
         for what, size in expected.items():
             if lib.ebike_abi_size(what) != size:
                 raise CKitError(f"struct {what}: C has {lib.ebike_abi_size(what)} bytes, "
@@ -281,6 +291,10 @@ class CKit:
         lib.ebike_assist_command.restype = None
         r = ctypes.c_float if real is np.float32 else ctypes.c_double
         lib.ebike_assist_command.argtypes = [vp, r, r, r, vp]
+        lib.ebike_link_rows.restype = _SIZE_T
+        lib.ebike_link_rows.argtypes = [ctypes.c_int, _SIZE_T, vp, vp, vp, vp]
+        lib.ebike_wire_estimate_rows.restype = None
+        lib.ebike_wire_estimate_rows.argtypes = [_SIZE_T, vp, vp]
         lib.ebike_link_log.restype = _SIZE_T
         lib.ebike_link_log.argtypes = [link, ctypes.c_uint32, ctypes.c_uint8, ctypes.c_char_p,
                                        _SIZE_T, _U8P, _SIZE_T]
@@ -328,6 +342,30 @@ class CKit:
             (msg,) = args
             n = fn(ctypes.byref(link), t_us, ctypes.byref(msg), out, cap)
         return bytes(out[:n])
+
+    def frame_rows(self, kind: str, seq: np.ndarray, t_us: np.ndarray, msgs: np.ndarray
+                   ) -> np.ndarray:
+        """``ebike_link_sensor``/``_estimate`` over rows: ``msgs`` are ``SENSOR_MSG_DTYPE`` or
+        ``ESTIMATE_MSG_DTYPE`` records, each framed with its own seq; (n, frame bytes) out."""
+        code, size, dtype = {"sensor": (0, 32, SENSOR_MSG_DTYPE),
+                             "estimate": (1, 28, ESTIMATE_MSG_DTYPE)}[kind]
+        msgs = np.ascontiguousarray(msgs, dtype)
+        seq = np.ascontiguousarray(seq, np.uint16)
+        t_us = np.ascontiguousarray(t_us, np.uint32)
+        n = msgs.shape[0]
+        out = np.zeros((n, size), np.uint8)
+        done = self.lib.ebike_link_rows(code, n, seq.ctypes.data, t_us.ctypes.data,
+                                        msgs.ctypes.data, out.ctypes.data)
+        if done != n:
+            raise CKitError(f"ebike_link_{kind} refused {n - done} of {n} rows")
+        return out
+
+    def wire_estimates(self, outputs: np.ndarray) -> np.ndarray:
+        """``ebike_wire_estimate`` over ``outputs_dtype`` rows: ``ESTIMATE_MSG_DTYPE`` out."""
+        outputs = np.ascontiguousarray(outputs, self.layout.outputs)
+        msgs = np.zeros(outputs.shape[0], ESTIMATE_MSG_DTYPE)
+        self.lib.ebike_wire_estimate_rows(outputs.shape[0], outputs.ctypes.data, msgs.ctypes.data)
+        return msgs
 
     # -- wire units -----------------------------------------------------------------------------
 
@@ -437,6 +475,14 @@ class CObserver:
             raise CKitError(f"ebike_observer_init returned {rc}")
         self._last_segment: int | None = None
 
+    def __deepcopy__(self, memo: dict) -> CObserver:
+        """A copy of the C state (plain data: the struct holds no pointers) on the same build."""
+        other = object.__new__(type(self))
+        other.__dict__.update(self.__dict__)
+        other._mem_array = self._mem_array.copy()
+        other._mem = other._mem_array.ctypes.data
+        return other
+
     def reset(self) -> None:
         self.kit.lib.ebike_observer_reset(self._mem)
         self._last_segment = None
@@ -467,11 +513,15 @@ class CObserver:
         reboot at a chunk boundary still restarts.  Returns the columns of
         ``ebike_viz.estimators.base.Estimates`` plus the assist forces of ``ebike_outputs``.
         """
+        return estimate_columns(self.process_outputs(chunk))
+
+    def process_outputs(self, chunk: object) -> np.ndarray:
+        """As :meth:`process`, but the ``ebike_outputs`` rows themselves."""
         rows = c_samples(chunk, self.kit.layout.real, prev_segment=self._last_segment)
         segment = np.asarray(chunk.segment)
         if segment.size:
             self._last_segment = int(segment[-1])
-        return estimate_columns(self.run(rows))
+        return self.run(rows)
 
     def step(self, sample: np.ndarray) -> np.ndarray:
         """One sample (a ``sample_dtype`` scalar or 1-row array) through ebike_observer_step."""
@@ -496,6 +546,14 @@ class CImproved:
             raise CKitError(f"ebike_improved_init returned {rc}")
         self._last_segment: int | None = None
         self.flags = np.zeros(0, np.uint8)  # of the last run: bit 0 still, bit 1 calibrating
+
+    def __deepcopy__(self, memo: dict) -> CImproved:
+        """A copy of the C state (plain data: the struct holds no pointers) on the same build."""
+        other = object.__new__(type(self))
+        other.__dict__.update(self.__dict__)
+        other._mem_array = self._mem_array.copy()
+        other._mem = other._mem_array.ctypes.data
+        return other
 
     def reset(self) -> None:
         """The next sample restarts the filter; the calibration stays."""

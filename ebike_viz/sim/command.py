@@ -26,6 +26,7 @@ from ebike_viz.sim.faults import (
     apply_link_faults,
     parse_faults,
 )
+from ebike_viz.sim.firmware import Firmware, firmware_for
 from ebike_viz.sim.outputs import serve_pty, serve_tcp, write_capture, write_recording
 from ebike_viz.sim.ride import SimulatedRide, check_rate, simulate_ride
 from ebike_viz.sim.scenario import Scenario, load_scenario
@@ -43,6 +44,7 @@ class Simulation:
     stream: WireStream  # after the link faults
     faults: FaultSpec
     report: FaultReport
+    firmware: str = "python"  # whose estimator and link the simulated bike ran
 
     @property
     def pedal_rms_N(self) -> float:
@@ -69,8 +71,14 @@ def simulate(
     assist_mode: str = "observer",
     send_estimates: bool | None = None,
     live: bool = False,
+    firmware: str | Firmware = "python",
 ) -> Simulation:
-    """Simulate a ride and frame it, faults included (``live``: leave the disconnect to the server)."""
+    """Simulate a ride and frame it, faults included (``live``: leave the disconnect to the server).
+
+    ``firmware``: ``"python"`` or ``"c"`` (the C kit as the bike's firmware,
+    :mod:`ebike_viz.sim.firmware`), or a :class:`~ebike_viz.sim.firmware.Firmware`.
+    """
+    fw = firmware_for(firmware)
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     spec = faults if isinstance(faults, FaultSpec) else parse_faults(faults)
     duration = sc.duration_s if duration_s is None else float(duration_s)
@@ -78,16 +86,16 @@ def simulate(
     ride = simulate_ride(
         sc, rate_hz=rate_hz, duration_s=duration, seed=seed, config=config,
         assist_mode=assist_mode, send_estimates=send_estimates,
-        wrap_at_s=report.wrap_at_s, reboot_at_s=report.reboot_at_s,
+        wrap_at_s=report.wrap_at_s, reboot_at_s=report.reboot_at_s, firmware=fw.estimator,
     )
-    stream = ride_stream(ride)
+    stream = ride_stream(ride, fw.framer)
     if spec.any_link_fault:
         stream, report = apply_link_faults(stream, spec, seed=seed, duration_s=duration,
                                            live=live, report=report)
     if live and spec.disconnect:
         report.disconnect_at_s = spec.at("disconnect", duration)
         report.disconnect_s = DISCONNECT_S
-    return Simulation(ride, stream, spec, report)
+    return Simulation(ride, stream, spec, report, fw.name)
 
 
 def compare_assist(
@@ -130,6 +138,7 @@ def run_simulate(
     stop: threading.Event | None = None,
     stdout: TextIO | None = None,
     force: bool = False,
+    firmware: str = "python",
 ) -> int:
     """``ebike-viz simulate``: write ``out`` (``.bin``/``.mcap`` + truth CSV) or serve a live port.
 
@@ -168,7 +177,8 @@ def run_simulate(
 
     live = out_path is None
     sim = simulate(scenario, duration_s=duration_s, rate_hz=rate_hz, seed=seed, faults=faults,
-                   config=config, assist_mode=assist_mode, live=live)
+                   config=config, assist_mode=assist_mode, live=live,
+                   firmware=firmware_for(firmware))
     ride = sim.ride
     print_(describe(sim))
     if truth_path is not None:
@@ -216,7 +226,8 @@ def describe(sim: Simulation) -> str:
     est = "with ESTIMATE frames" if r.sends_estimate else "no ESTIMATE frames"
     lines = [
         f"{r.scenario.name}: {r.t_s[-1]:.1f} s at {r.rate_hz} Hz, {int(r.timeline.sent.sum())} samples, "
-        f"{r.ride.distance_m[-1]:.0f} m, assist {r.assist_mode}, {est}",
+        f"{r.ride.distance_m[-1]:.0f} m, assist {r.assist_mode}, {est}"
+        + ("" if sim.firmware == "python" else f", firmware {sim.firmware}"),
         f"rider pedal force RMS {sim.pedal_rms_N:.1f} N, motor force RMS {sim.motor_rms_N:.1f} N",
     ]
     if sim.faults != FaultSpec():
@@ -236,6 +247,7 @@ def recording_metadata(sim: Simulation, scenario: str, faults: list[str] | None)
         "rate_hz": str(r.rate_hz),
         "duration_s": f"{r.t_s[-1]:g}",
         "assist_mode": r.assist_mode,
+        "firmware": sim.firmware,
         "faults": ",".join(faults or []),
     }
 

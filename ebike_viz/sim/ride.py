@@ -9,7 +9,8 @@ says where its force comes from:
 * ``truth``: eq. (2) (:func:`ebike_viz.assist.assist_command`) on the true
   acceleration, slope and speed — an ideal sensor.
 * ``observer``: eq. (2) from the paper's observer (estimator ``paper``) run on
-  the simulated samples exactly as the bridge decodes them.
+  the simulated samples exactly as the bridge decodes them, by the firmware:
+  the Python one, or the C kit's (``firmware=``, :mod:`ebike_viz.sim.firmware`).
 
 The motor force changes the ride, which changes the sensors, which change the
 command.  Everything in the simulation is causal, so rather than stepping
@@ -28,18 +29,19 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ebike_viz.assist import assist_command, assist_for
+from ebike_viz.assist import assist_command
 from ebike_viz.config import Config
 from ebike_viz.errors import SimulationError
 from ebike_viz.estimators.base import Estimates
-from ebike_viz.estimators.paper import PaperObserver
 from ebike_viz.frames import GRAVITY_MPS2
 from ebike_viz.sim import dynamics, kinematics, sensors
+from ebike_viz.sim.firmware import FirmwareEstimator, PythonFirmware
 from ebike_viz.sim.scenario import Scenario
 from firmware_bridge.messages import ESTIMATE_DTYPE, SENSOR_DTYPE, MessageType, Status
 from firmware_bridge.samples import SensorSamples, sensor_to_si
@@ -149,11 +151,13 @@ def simulate_ride(
     send_estimates: bool | None = None,
     wrap_at_s: float | None = None,
     reboot_at_s: float | None = None,
+    firmware: Callable[[Config, int], FirmwareEstimator] = PythonFirmware,
 ) -> SimulatedRide:
     """Simulate ``scenario`` for ``duration_s`` (default: the scenario's) at ``rate_hz``.
 
     ``send_estimates`` (default: when the assist mode is ``observer``) makes the
     firmware run the observer and send ESTIMATE frames whatever drives the motor.
+    ``firmware(config, rate_hz)`` makes the firmware's estimator (default: the Python one).
     """
     rate = check_rate(rate_hz)
     if assist_mode not in ASSIST_MODES:
@@ -168,7 +172,7 @@ def simulate_ride(
     sends = assist_mode == "observer" if send_estimates is None else bool(send_estimates)
     n = round(duration * rate) + 1
     timeline = make_timeline(n, rate, wrap_at_s=wrap_at_s, reboot_at_s=reboot_at_s)
-    bench = _Bench(scenario, timeline, rate, duration, seed, config)
+    bench = _Bench(scenario, timeline, rate, duration, seed, config, firmware)
     ride, kin, records, estimate, passes = bench.run(assist_mode, sends)
     return SimulatedRide(scenario, rate, seed, assist_mode, sends, config, timeline, ride, kin,
                          records, estimate, bench.truth_command(ride), passes)
@@ -178,8 +182,10 @@ class _Bench:
     """The ride's fixed inputs (target, road, noise draw) and its windowed closed loop."""
 
     def __init__(self, scenario: Scenario, timeline: Timeline, rate: int, duration: float,
-                 seed: int, config: Config) -> None:
+                 seed: int, config: Config,
+                 firmware: Callable[[Config, int], FirmwareEstimator] = PythonFirmware) -> None:
         self.scenario, self.timeline, self.rate, self.config = scenario, timeline, rate, config
+        self.firmware = firmware
         n = timeline.sample_us.size
         self.n = n
         self.target = scenario.target_speed(timeline.sample_us * 1e-6)
@@ -278,10 +284,10 @@ class _Bench:
     ]:
         """Close the assist loop window by window; returns ride, kinematics, records, estimates."""
         n, tl = self.n, self.timeline
-        observer = PaperObserver(self.config) if mode == "observer" else None
+        observer = self.firmware(self.config, self.rate) if mode == "observer" else None
         window = n if mode == "off" else max(int(self.rate * LOOP_WINDOW_S), 8)
         parts: list[tuple[dynamics.Longitudinal, kinematics.Kinematics | None,
-                          np.ndarray | None, Estimates | None]] = []
+                          np.ndarray | None, Estimates | None, np.ndarray | None]] = []
         commands: list[np.ndarray] = []  # what the firmware computed from each final sample
         state = dynamics.RideState()
         lo, last_command, passes = 0, 0.0, 0
@@ -293,16 +299,14 @@ class _Bench:
                 guess = np.concatenate([guess, np.full(hi - lo - guess.size, fill)])
             passes += 1
             ride = self.physics(lo, hi, guess, state)
-            kin = records = est = None
+            kin = records = est = wire = None
             if mode == "truth":
                 command = self.truth_command(ride)
             elif mode == "observer":
                 kin, records = self.measure(lo, hi, ride)
                 chunk, sent = self.samples(lo, hi, records)
                 assert observer is not None
-                est = _spread(copy.deepcopy(observer).process(chunk), sent)
-                command = assist_for(est, _spread_array(chunk.wheel_speed_mps, sent),
-                                     self.config).motor_force_N
+                est, command, wire = _spread_output(copy.deepcopy(observer).process(chunk), sent)
             else:
                 command = np.zeros(hi - lo)
             applied = delayed_command(command, tl, lo, last_command)
@@ -310,7 +314,7 @@ class _Bench:
             done = hi - lo if differs.size == 0 else int(differs[0])
             if done:  # samples lo:lo+done used the force they command: final
                 parts.append((dynamics.head(ride, done), _head(kin, done), _head(records, done),
-                              _head(est, done)))
+                              _head(est, done), _head(wire, done)))
                 if observer is not None and records is not None:
                     chunk, _ = self.samples(lo, lo + done, records[:done])
                     observer.process(chunk)
@@ -325,14 +329,17 @@ class _Bench:
             kin = _concat([p[1] for p in parts])
             records = np.concatenate([p[2] for p in parts])
             est = _concat([p[3] for p in parts])
+            wires = [p[4] for p in parts]
+            wire = None if any(w is None for w in wires) else np.concatenate(wires)
         else:
             kin, records = self.measure(0, n, ride)
-            est = None
+            est = wire = None
             if sends:
                 chunk, sent = self.samples(0, n, records)
-                est = _spread(PaperObserver(self.config).process(chunk), sent)
+                est, _, wire = _spread_output(self.firmware(self.config, self.rate).process(chunk),
+                                              sent)
         stamp_commands(records, np.concatenate(commands) if commands else np.zeros(n))
-        estimate = estimate_records(est, tl) if sends and est is not None else None
+        estimate = estimate_records(est, tl, wire) if sends and est is not None else None
         return ride, kin, records, estimate, passes
 
 
@@ -392,13 +399,29 @@ def _spread(est: Estimates, sent: np.ndarray) -> Estimates:
                         for f in dataclasses.fields(est)})
 
 
-def estimate_records(est: Estimates, timeline: Timeline) -> np.ndarray:
-    """ESTIMATE payload records (same t_us as their SENSOR sample), mm/s², mm/s, 0.01°."""
+def _spread_output(out: Any, sent: np.ndarray
+                   ) -> tuple[Estimates, np.ndarray, np.ndarray | None]:
+    """A :class:`~ebike_viz.sim.firmware.FirmwareOutput` over the grid (0 where not sent)."""
+    wire = None if out.estimate_wire is None else _spread_array(out.estimate_wire, sent)
+    return (_spread(out.estimates, sent), _spread_array(np.asarray(out.motor_force_N, float), sent),
+            wire)
+
+
+def estimate_records(est: Estimates, timeline: Timeline, wire: np.ndarray | None = None
+                     ) -> np.ndarray:
+    """ESTIMATE payload records (same t_us as their SENSOR sample), mm/s², mm/s, 0.01°.
+
+    ``wire``: the (n, 8) fields as the firmware rounded them itself (the C kit), else
+    rounded here from ``est``."""
     n = timeline.sample_us.size
     rec = np.zeros(n, ESTIMATE_DTYPE)
     rec["version"] = 1
     rec["type"] = MessageType.ESTIMATE
     rec["t_us"] = timeline.t_us
+    if wire is not None:
+        rec["g_s"], rec["a_lpf"], rec["v"] = wire[:, :3], wire[:, 3], wire[:, 4]
+        rec["accel"], rec["roll"], rec["pitch"] = wire[:, 5], wire[:, 6], wire[:, 7]
+        return rec
 
     def i16(x: np.ndarray) -> np.ndarray:
         return np.clip(np.rint(x), -32768, 32767).astype(np.int16)

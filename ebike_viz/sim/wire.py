@@ -6,7 +6,8 @@ SENSOR frame and (when the firmware runs the observer) its ESTIMATE frame with
 the same ``t_us``; a HELLO before the first sample of every new second since
 boot and a LOG now and then.  ``seq`` counts every frame of a boot from 0.
 SENSOR and ESTIMATE frames are framed in bulk with
-:func:`firmware_bridge.framing.encode_payload_rows`.
+:func:`firmware_bridge.framing.encode_payload_rows`, or by a firmware's own
+framer (the C kit's link, :mod:`ebike_viz.sim.firmware`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ebike_viz.sim.firmware import Framer
 from ebike_viz.sim.ride import BOOT_HELLO_US, FIRST_SAMPLE_US, SimulatedRide
 from firmware_bridge import messages as msgs
 from firmware_bridge.framing import encode_message, encode_payload_rows
@@ -78,9 +80,9 @@ def boot_id_of(seed: int, segment: int) -> int:
     return int(np.random.default_rng([seed, segment, 0xB007]).integers(1, 1 << 32))
 
 
-def ride_stream(ride: SimulatedRide) -> WireStream:
-    """Frame every boot segment of ``ride`` and join them."""
-    parts = [_segment_stream(ride, seg) for seg in range(len(ride.timeline.boot_us))]
+def ride_stream(ride: SimulatedRide, framer: Framer | None = None) -> WireStream:
+    """Frame every boot segment of ``ride`` and join them (``framer``: None frames in Python)."""
+    parts = [_segment_stream(ride, seg, framer) for seg in range(len(ride.timeline.boot_us))]
     return join_streams(parts)
 
 
@@ -96,7 +98,7 @@ def join_streams(parts: list[WireStream]) -> WireStream:
     )
 
 
-def _segment_stream(ride: SimulatedRide, seg: int) -> WireStream:
+def _segment_stream(ride: SimulatedRide, seg: int, framer: Framer | None = None) -> WireStream:
     tl = ride.timeline
     idx = np.flatnonzero(tl.sent & (tl.segment == seg))
     boot_phys_us = tl.boot_us[seg] if seg else -FIRST_SAMPLE_US
@@ -150,13 +152,15 @@ def _segment_stream(ride: SimulatedRide, seg: int) -> WireStream:
 
     sensor = ride.sensor[idx].copy()
     sensor["seq"] = seq_sensor & 0xFFFF
-    sensor_frames = frame_rows(sensor.view(np.uint8).reshape(n, SENSOR_DTYPE.itemsize))
+    sensor_frames = (framer.sensor(sensor) if framer is not None
+                     else frame_rows(sensor.view(np.uint8).reshape(n, SENSOR_DTYPE.itemsize)))
     pieces_len = np.empty(total, np.int64)
     pieces_len[n_extra : n_extra + n] = sensor_frames.shape[1]
     if ride.estimate is not None:
         est = ride.estimate[idx].copy()
         est["seq"] = seq_est & 0xFFFF
-        est_frames = frame_rows(est.view(np.uint8).reshape(n, ESTIMATE_DTYPE.itemsize))
+        est_frames = (framer.estimate(est) if framer is not None
+                      else frame_rows(est.view(np.uint8).reshape(n, ESTIMATE_DTYPE.itemsize)))
         pieces_len[n_extra + n :] = est_frames.shape[1]
     extra_frames = []
     flags = int(HelloFlags.SENDS_ESTIMATE) if sends_estimate else 0
@@ -170,7 +174,7 @@ def _segment_stream(ride: SimulatedRide, seg: int) -> WireStream:
                                            DEVICE_NAME, boot_id)
         else:
             msg = msgs.Log(s & 0xFFFF, clock, level, text)
-        extra_frames.append(encode_message(msg))
+        extra_frames.append(framer.message(msg) if framer is not None else encode_message(msg))
     pieces_len[:n_extra] = [len(f) for f in extra_frames]
 
     lengths_in_order = pieces_len[order]

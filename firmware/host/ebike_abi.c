@@ -11,6 +11,42 @@
 #include "../ebike_wire.h"
 
 size_t ebike_abi_size(int what);
+size_t ebike_link_rows(int kind, size_t n, const uint16_t *seq, const uint32_t *t_us,
+                       const void *msgs, uint8_t *frames);
+void ebike_wire_estimate_rows(size_t n, const ebike_outputs *outs, ebike_estimate_msg *msgs);
+
+/* n SENSOR (kind 0) or ESTIMATE (kind 1) frames, each with its own seq, into frames
+ * (EBIKE_SENSOR_FRAME or EBIKE_ESTIMATE_FRAME bytes a row): a host frames a simulated
+ * ride's rows through the link's own builders in one call. Returns the rows framed. */
+size_t ebike_link_rows(int kind, size_t n, const uint16_t *seq, const uint32_t *t_us,
+                       const void *msgs, uint8_t *frames)
+{
+    ebike_link link;
+    size_t i, done = 0;
+    ebike_link_init(&link);
+    link.hello_sent = 1; /* the caller orders the HELLOs */
+    for (i = 0; i < n; i++) {
+        link.seq = seq[i];
+        if (kind == 0) {
+            done += ebike_link_sensor(&link, t_us[i], (const ebike_sensor_msg *)msgs + i,
+                                      frames + i * EBIKE_SENSOR_FRAME, EBIKE_SENSOR_FRAME) != 0;
+        } else {
+            done += ebike_link_estimate(&link, t_us[i], (const ebike_estimate_msg *)msgs + i,
+                                        frames + i * EBIKE_ESTIMATE_FRAME,
+                                        EBIKE_ESTIMATE_FRAME) != 0;
+        }
+    }
+    return done;
+}
+
+/* ebike_wire_estimate over n outputs. */
+void ebike_wire_estimate_rows(size_t n, const ebike_outputs *outs, ebike_estimate_msg *msgs)
+{
+    size_t i;
+    for (i = 0; i < n; i++) {
+        ebike_wire_estimate(&outs[i], &msgs[i]);
+    }
+}
 size_t ebike_improved_run_flags(ebike_improved *est, size_t n, const ebike_sample *samples,
                                 ebike_outputs *outs, unsigned char *flags);
 
