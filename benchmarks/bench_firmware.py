@@ -5,15 +5,17 @@
 1. Host: compiles ``firmware/tools/bench.c`` with the kit (``cc -O2``, float and
    double builds) and prints ns per observer step (fixed step; every step
    different, so each recomputes its coefficients), per coefficient
-   recomputation and per SENSOR/ESTIMATE frame.  Host ns are a proxy only.
+   recomputation, per improved-estimator step (fixed and jittered steps) and
+   per SENSOR/ESTIMATE frame.  Host ns are a proxy only.
 2. Cortex-M4F (when ``arm-none-eabi-gcc`` is on the PATH): compiles each part
    with ``-mcpu=cortex-m4 -mfpu=fpv4-sp-d16 -mfloat-abi=hard -Os
    -ffunction-sections -fdata-sections`` and prints its object size, then links
    ``firmware/example`` (the main loop, stub board) with
-   ``--specs=nosys.specs -Wl,--gc-sections`` four times (no kit, link only,
-   estimator only, both) to show what each part really adds to flash and RAM,
-   libm and libgcc included; then a static count of the instructions of
-   ``ebike_observer_step`` from the disassembly.
+   ``--specs=nosys.specs -Wl,--gc-sections`` once per combination (no kit,
+   link, paper estimator, improved estimator, and their sums) to show what each
+   part really adds to flash and RAM, libm and libgcc included; then static
+   counts of the instructions of ``ebike_observer_step`` and
+   ``ebike_improved_step`` from the disassembly.
 """
 
 from __future__ import annotations
@@ -27,12 +29,21 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 FW = ROOT / "firmware"
-KIT = [FW / "ebike_link.c", FW / "ebike_estimator.c", FW / "ebike_wire.c"]
+KIT = [FW / "ebike_link.c", FW / "ebike_estimator.c", FW / "ebike_improved.c", FW / "ebike_wire.c"]
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 ARM = ["-mcpu=cortex-m4", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-Os",
        "-ffunction-sections", "-fdata-sections"]
 ARM_LINK = ["--specs=nosys.specs", "-Wl,--gc-sections"]
-PARTS = {"link": ["ebike_link.c"], "estimator": ["ebike_estimator.c", "ebike_wire.c"]}
+#: firmware/example builds: the defines of each, and what it holds
+IMAGES = {
+    "no kit": ["-DEXAMPLE_NO_LINK", "-DEXAMPLE_NO_ESTIMATOR"],
+    "link only": ["-DEXAMPLE_NO_ESTIMATOR"],
+    "paper only": ["-DEXAMPLE_NO_LINK"],
+    "improved only": ["-DEXAMPLE_NO_LINK", "-DEXAMPLE_IMPROVED"],
+    "link + paper": [],
+    "link + improved": ["-DEXAMPLE_IMPROVED"],
+    "link + both": ["-DEXAMPLE_BOTH"],
+}
 
 
 def run(cmd: list[str], **kw) -> str:
@@ -72,6 +83,9 @@ def host(tmp: Path) -> None:
               f"SENSOR frame {figures['sensor_frame_ns']} ns, "
               f"ESTIMATE frame {figures['estimate_frame_ns']} ns; "
               f"sizeof(ebike_observer) {figures['sizeof_observer']} B")
+        print(f"  {variant:6s} improved step {figures['improved_fixed_ns']} ns, jittered steps "
+              f"{figures['improved_varying_ns']} ns; "
+              f"sizeof(ebike_improved) {figures['sizeof_improved']} B")
 
 
 def size_of(path: Path) -> tuple[int, int, int]:
@@ -99,11 +113,8 @@ def cortex_m4(tmp: Path) -> None:
         print(f"    {src.name:18s} {t:6d} {d:5d} {b:5d}")
     print("  linked example (firmware/example, stub board), " + " ".join(ARM_LINK) + ":")
     images = {}
-    for name, defines in (("no kit", ["-DEXAMPLE_NO_LINK", "-DEXAMPLE_NO_ESTIMATOR"]),
-                          ("link only", ["-DEXAMPLE_NO_ESTIMATOR"]),
-                          ("estimator only", ["-DEXAMPLE_NO_LINK"]),
-                          ("link + estimator", [])):
-        elf = tmp / (name.replace(" ", "_").replace("+", "and") + ".elf")
+    for name, defines in IMAGES.items():
+        elf = tmp / elf_name(name)
         run([gcc, *STRICT, *ARM, *defines, "-DBOARD_STUB_NO_STDIO", f"-I{FW}",
              str(FW / "example" / "main.c"), str(FW / "example" / "board_stub.c"),
              *map(str, KIT), *ARM_LINK, "-lm", "-o", str(elf)])
@@ -114,18 +125,27 @@ def cortex_m4(tmp: Path) -> None:
             f"  -> adds flash {t + d - base[0] - base[1]} B, RAM {d + b - base[1] - base[2]} B")
         print(f"    {name:17s} text {t:6d} data {d:5d} bss {b:5d}{extra}")
     kit_names = set()
-    for name in ("ebike_link.c", "ebike_estimator.c", "ebike_wire.c"):
-        kit_names |= set(symbols(objects[name]))
+    for src in KIT:
+        kit_names |= set(symbols(objects[src.name]))
     base_syms = symbols(tmp / "no_kit.elf")
-    for image, label in (("link_only.elf", "link only"), ("estimator_only.elf", "estimator only"),
-                         ("link_and_estimator.elf", "link + estimator")):
-        added = {k: v for k, v in symbols(tmp / image).items() if k not in base_syms}
+    for label in list(IMAGES)[1:]:
+        added = {k: v for k, v in symbols(tmp / elf_name(label)).items() if k not in base_syms}
         kit = sum(v for k, v in added.items() if k in kit_names)
         lib = {k: v for k, v in added.items() if k not in kit_names}
         top = ", ".join(f"{k} {v}" for k, v in sorted(lib.items(), key=lambda kv: -kv[1])[:8])
         print(f"    {label}: flash in kit functions {kit} B, in libc/libm and the example's "
               f"glue {sum(lib.values())} B ({top})")
-    step_report(tmp / "link_and_estimator.elf")
+    both = tmp / elf_name("link + both")
+    step_report(both, "ebike_observer_step", skip={"ebike_step_coef_compute"})
+    step_report(both, "ebike_improved_step", skip={"ebike_level_rotation"})  # once, at levelling
+    funcs = symbols(both)
+    big = sorted(((v, k) for k, v in funcs.items() if k.startswith(("ebike_", "r_", "track_"))),
+                 reverse=True)[:10]
+    print("  biggest kit functions (link + both): " + ", ".join(f"{k} {v}" for v, k in big))
+
+
+def elf_name(image: str) -> str:
+    return image.replace(" ", "_").replace("+", "and") + ".elf"
 
 
 def symbols(path: Path) -> dict[str, int]:
@@ -147,29 +167,30 @@ def function_sizes(dis: str) -> dict[str, list[str]]:
     return out
 
 
-def step_report(elf: Path) -> None:
-    """Static instruction counts of ebike_observer_step and what it calls (no simulator)."""
+def step_report(elf: Path, step: str, skip: frozenset[str] | set[str] = frozenset()) -> None:
+    """Static instruction counts of a step function and what it calls (no simulator);
+    ``skip``: callees off the hot path (the coefficient recomputation)."""
     dis = run(["arm-none-eabi-objdump", "-d", "--no-show-raw-insn", str(elf)])
     funcs = function_sizes(dis)
-    body = funcs.get("ebike_observer_step")
+    body = funcs.get(step)
     if not body:
-        print("  ebike_observer_step not found in the disassembly")
+        print(f"  {step} not found in the disassembly")
         return
-    m = re.search(r"<ebike_observer_step>:\n(.*?)(?:\n\n|\Z)", dis, re.S)
+    m = re.search(rf"<{step}>:\n(.*?)(?:\n\n|\Z)", dis, re.S)
     calls = re.findall(r"\tbl\s+\w+ <([\w.]+)>", m.group(1))
     vfp = sum(op.startswith("v") for op in body)
     slow = sum(op.startswith(("vdiv", "vsqrt")) for op in body)
-    print(f"  ebike_observer_step: {len(body)} instructions (both branches), {vfp} FPU "
+    print(f"  {step}: {len(body)} instructions (all branches), {vfp} FPU "
           f"({slow} vdiv/vsqrt, 14 cycles each); calls per sample: "
           + ", ".join(f"{c} x{calls.count(c)}" for c in sorted(set(calls))))
     # the hot path: every call but the coefficient recomputation, each callee counted whole
     callees = {"atan2f": ("atan2f", "__ieee754_atan2f", "atanf"),
                "sqrtf": ("sqrtf", "__ieee754_sqrtf")}
     total = len(body)
-    for c in set(calls) - {"ebike_step_coef_compute"}:
+    for c in set(calls) - set(skip):
         n = sum(len(funcs.get(f, [])) for f in callees.get(c, (c,)))
         total += n * calls.count(c)
-    print(f"  hot path (fixed step, no restart), static upper bound: {total} instructions "
+    print(f"  {step} hot path (no restart), static upper bound: {total} instructions "
           f"(every instruction of each callee counted once per call)")
 
 

@@ -17,8 +17,8 @@ ARM_FLAGS = -std=c99 -Wall -Wextra -Werror -pedantic -Wdouble-promotion \
             -ffunction-sections -fdata-sections
 ARM_LINK  = --specs=nosys.specs -Wl,--gc-sections
 
-KIT  = ebike_link.c ebike_estimator.c ebike_wire.c
-HDRS = ebike_real.h ebike_link.h ebike_estimator.h ebike_wire.h
+KIT  = ebike_link.c ebike_estimator.c ebike_improved.c ebike_wire.c
+HDRS = ebike_real.h ebike_math.h ebike_link.h ebike_estimator.h ebike_improved.h ebike_wire.h
 B    = build
 
 .PHONY: all check arm clean
@@ -31,15 +31,15 @@ $(B):
 $(B)/%.o: %.c $(HDRS) | $(B)
 	$(CC) $(CFLAGS) -c $< -o $@
 
-$(B)/libebike.a: $(B)/ebike_link.o $(B)/ebike_estimator.o $(B)/ebike_wire.o
+$(B)/libebike.a: $(B)/ebike_link.o $(B)/ebike_estimator.o $(B)/ebike_improved.o $(B)/ebike_wire.o
 	$(AR) rcs $@ $^
 
 $(B)/check: test_vectors/check.c $(KIT) $(HDRS) | $(B)
-	$(CC) $(CFLAGS) -I. test_vectors/check.c ebike_estimator.c ebike_wire.c -lm -o $@
+	$(CC) $(CFLAGS) -I. test_vectors/check.c ebike_estimator.c ebike_improved.c ebike_wire.c -lm -o $@
 
 $(B)/check-double: test_vectors/check.c $(KIT) $(HDRS) | $(B)
 	$(CC) $(CFLAGS) -DEBIKE_USE_DOUBLE -I. test_vectors/check.c ebike_estimator.c \
-	    ebike_wire.c -lm -o $@
+	    ebike_improved.c ebike_wire.c -lm -o $@
 
 $(B)/example: example/main.c example/board_stub.c example/board.h $(KIT) $(HDRS) | $(B)
 	$(CC) $(CFLAGS) -I. example/main.c example/board_stub.c $(KIT) -lm -o $@
@@ -53,7 +53,9 @@ arm: | $(B)
 	    $(ARM_CC) $(ARM_FLAGS) -c $$f -o $(B)/arm-$${f%.c}.o || exit 1; done
 	$(ARM_CC) $(ARM_FLAGS) -DBOARD_STUB_NO_STDIO -I. example/main.c example/board_stub.c \
 	    $(KIT) $(ARM_LINK) -lm -o $(B)/example-m4f.elf
-	$(ARM_SIZE) $(B)/arm-*.o $(B)/example-m4f.elf
+	$(ARM_CC) $(ARM_FLAGS) -DBOARD_STUB_NO_STDIO -DEXAMPLE_BOTH -I. example/main.c \
+	    example/board_stub.c $(KIT) $(ARM_LINK) -lm -o $(B)/example-both-m4f.elf
+	$(ARM_SIZE) $(B)/arm-*.o $(B)/example-m4f.elf $(B)/example-both-m4f.elf
 
 clean:
 	rm -rf $(B)

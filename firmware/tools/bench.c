@@ -3,7 +3,8 @@
  *
  * Prints, one "name value" pair a line: ns per observer step at the nominal
  * step, ns per step when every step differs (each one recomputes the step
- * coefficients), ns per coefficient recomputation alone, ns per SENSOR and
+ * coefficients), ns per coefficient recomputation alone, ns per improved
+ * estimator step (steady, and with jittered steps), ns per SENSOR and
  * ESTIMATE frame built. The inputs are a synthetic ride (the step has no
  * data-dependent branches besides restart and the coefficient lookup).
  * Host figures are a proxy for a microcontroller: docs/firmware.md converts.
@@ -15,6 +16,7 @@
 #include <time.h>
 
 #include "ebike_estimator.h"
+#include "ebike_improved.h"
 #include "ebike_link.h"
 #include "ebike_wire.h"
 
@@ -22,6 +24,7 @@
 
 static ebike_sample samples[N];
 static ebike_observer obs;
+static ebike_improved imp;
 
 static double now_ns(void)
 {
@@ -76,6 +79,38 @@ static double time_steps(int reps)
     return best;
 }
 
+/* The improved estimator: started on a standstill (4 s, so that it levels and learns a
+ * bias), then the synthetic ride; timed over the whole run, standstill included. */
+static double time_improved(int reps)
+{
+    ebike_config cfg;
+    ebike_improved_config icfg;
+    ebike_outputs out;
+    double best = 1e30, sink = 0;
+    int r, k;
+    ebike_config_default(&cfg);
+    ebike_improved_config_default(&icfg);
+    for (k = 0; k < 400; k++) {
+        samples[k].speed_mps = 0;
+        samples[k].gyro_radps[0] = samples[k].gyro_radps[1] = samples[k].gyro_radps[2] = 0;
+    }
+    for (r = 0; r < reps; r++) {
+        double t0;
+        ebike_improved_init(&imp, &cfg, &icfg, NULL);
+        t0 = now_ns();
+        for (k = 0; k < N; k++) {
+            ebike_improved_step(&imp, &samples[k], &out);
+            sink += out.motor_force_N;
+        }
+        t0 = (now_ns() - t0) / N;
+        best = t0 < best ? t0 : best;
+    }
+    if (sink == 12345.0) {
+        puts("");
+    }
+    return best;
+}
+
 int main(void)
 {
     ebike_config cfg;
@@ -93,6 +128,10 @@ int main(void)
     make_ride(1);
     printf("step_varying_ns %.1f\n", time_steps(5));
     printf("recomputes_per_step %.3f\n", (double)obs.recomputes / N);
+    printf("improved_varying_ns %.1f\n", time_improved(5));
+    make_ride(0);
+    printf("improved_fixed_ns %.1f\n", time_improved(5));
+    printf("improved_calibration %u\n", (unsigned)imp.cal.state);
 
     ebike_config_default(&cfg);
     ebike_observer_init(&obs, &cfg);
@@ -127,6 +166,7 @@ int main(void)
     printf("sensor_frame_ns %.1f\n", best[1]);
     printf("estimate_frame_ns %.1f\n", best[2]);
     printf("sizeof_observer %u\n", (unsigned)sizeof(ebike_observer));
+    printf("sizeof_improved %u\n", (unsigned)sizeof(ebike_improved));
     printf("sizeof_real %u\n", (unsigned)sizeof(ebike_real));
     if (sink == 0.5 || bytes == 1) {
         puts("");
