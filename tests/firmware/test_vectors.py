@@ -20,28 +20,35 @@ def read_csv(path):
 
 
 def test_the_vectors_are_current(tmp_path):
-    inputs, expected = write_vectors(tmp_path)
+    inputs, *expected, calibration = write_vectors(tmp_path)
     assert inputs.read_bytes() == (VECTORS / "input.csv").read_bytes()
-    assert expected.read_text().splitlines()[0] == (
-        VECTORS / "expected.csv").read_text().splitlines()[0]
-    mine, shipped = read_csv(expected), read_csv(VECTORS / "expected.csv")
-    assert mine.shape == shipped.shape
-    np.testing.assert_array_equal(mine[:, :3], shipped[:, :3])  # index, t_us, restart
-    # the rest printed to 12 digits; other numpy/scipy builds may round the last one differently
-    np.testing.assert_allclose(mine[:, 3:], shipped[:, 3:], rtol=1e-10, atol=1e-10)
+    for mine_path in expected:
+        shipped_path = VECTORS / mine_path.name
+        assert mine_path.read_text().splitlines()[0] == shipped_path.read_text().splitlines()[0]
+        mine, shipped = read_csv(mine_path), read_csv(shipped_path)
+        assert mine.shape == shipped.shape
+        np.testing.assert_array_equal(mine[:, :3], shipped[:, :3])  # index, t_us, restart
+        # printed to 12 digits; other numpy/scipy builds may round the last one differently
+        np.testing.assert_allclose(mine[:, 3:], shipped[:, 3:], rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(read_csv(calibration), read_csv(VECTORS / "calibration.csv"),
+                               rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.parametrize("estimator", ["paper", "improved"])
 @pytest.mark.parametrize(("defines", "passes"), [
     ((), True), (("-DEBIKE_USE_DOUBLE",), True), (("-DEBIKE_FAULT_FLIP_CENTRIPETAL",), False),
 ])
-def test_check_c_on_the_vectors(build_kit, tmp_path, defines, passes):
+def test_check_c_on_the_vectors(build_kit, tmp_path, defines, passes, estimator):
     build_kit("float")  # skips without a compiler
     exe = compile_program([VECTORS / "check.c"], tmp_path / "check", defines=defines)
-    run = subprocess.run([str(exe), "input.csv", "expected.csv"], cwd=VECTORS,
-                         capture_output=True, text=True, check=False)
+    files = (["input.csv", "expected.csv"] if estimator == "paper"
+             else ["input.csv", "expected_improved.csv", "calibration.csv"])
+    run = subprocess.run([str(exe), *files], cwd=VECTORS, capture_output=True, text=True,
+                         check=False)
     assert run.returncode == (0 if passes else 1), run.stdout + run.stderr
     assert run.stdout.rstrip().endswith("PASS" if passes else "FAIL")
     assert "6000 samples, 600 compared" in run.stdout
+    assert (estimator + " ") in run.stdout
 
 
 @pytest.mark.parametrize("rate_hz", [100, 200, 1000])
