@@ -28,12 +28,9 @@
  * outputs g_s and the angles follow the paper (X_s up, Y_s right, Z_s
  * forward; roll > 0 leaning right, pitch > 0 nose up, yaw rate > 0 left).
  *
- * The improved estimator (shared/estimator.md: gyro bias, mount calibration,
- * full centripetal term, gyro-propagated gravity, acceleration rejection,
- * Kalman (v, a)) is NOT in this kit yet: its Python reference is being
- * written. It will live in ebike_improved.{h,c}, take the same ebike_sample,
- * fill the same ebike_outputs and share ebike_assist_command(); see
- * docs/firmware.md, "The improved estimator".
+ * The improved estimator (docs/estimators.md) is ebike_improved.h: it takes
+ * the same ebike_sample, fills the same ebike_outputs and shares
+ * ebike_assist_command().
  */
 #ifndef EBIKE_ESTIMATOR_H
 #define EBIKE_ESTIMATOR_H

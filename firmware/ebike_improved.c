@@ -9,7 +9,7 @@
  *   the comparisons are the kernel's (block >= still_block_s, t < startup_average_s, ...);
  * - the gyro turn of step 4 is written as an increment, g += (k.g k - g)(1 - cos) - k x g sin,
  *   1 - cos = 2 sin^2(th/2): g cos th would round cos th next to 1 and the slow poles
- *   (1 / (h r) = 1400 steps at 100 Hz) would carry that rounding into g;
+ *   (a 2.8 s time constant, 280 steps at 100 Hz) would carry that rounding into g;
  * - eq. (16) without trig, as the paper's observer (ebike_estimator.c);
  * - a zero step changes nothing (the kernel would divide 0 by 0 for w-dot).
  */
