@@ -41,7 +41,7 @@ from ebike_viz.errors import SimulationError
 from ebike_viz.estimators.base import Estimates
 from ebike_viz.frames import GRAVITY_MPS2
 from ebike_viz.sim import dynamics, kinematics, sensors
-from ebike_viz.sim.firmware import FirmwareEstimator, PythonFirmware
+from ebike_viz.sim.firmware import FirmwareEstimator, FirmwareOutput, PythonFirmware
 from ebike_viz.sim.scenario import Scenario
 from firmware_bridge.messages import ESTIMATE_DTYPE, SENSOR_DTYPE, MessageType, Status
 from firmware_bridge.samples import SensorSamples, sensor_to_si
@@ -399,9 +399,9 @@ def _spread(est: Estimates, sent: np.ndarray) -> Estimates:
                         for f in dataclasses.fields(est)})
 
 
-def _spread_output(out: Any, sent: np.ndarray
+def _spread_output(out: FirmwareOutput, sent: np.ndarray
                    ) -> tuple[Estimates, np.ndarray, np.ndarray | None]:
-    """A :class:`~ebike_viz.sim.firmware.FirmwareOutput` over the grid (0 where not sent)."""
+    """A firmware's output over the grid (0 where not sent)."""
     wire = None if out.estimate_wire is None else _spread_array(out.estimate_wire, sent)
     return (_spread(out.estimates, sent), _spread_array(np.asarray(out.motor_force_N, float), sent),
             wire)
