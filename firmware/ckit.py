@@ -602,14 +602,18 @@ class CImproved:
 
     def process(self, chunk: object) -> dict[str, np.ndarray]:
         """As :meth:`CObserver.process`, plus the ``still`` and ``calibrating`` columns."""
+        cols = estimate_columns(self.process_outputs(chunk))
+        cols["still"] = (self.flags & 1) != 0
+        cols["calibrating"] = (self.flags & 2) != 0
+        return cols
+
+    def process_outputs(self, chunk: object) -> np.ndarray:
+        """As :meth:`process`, but the ``ebike_outputs`` rows themselves (flags in ``flags``)."""
         rows = c_samples(chunk, self.kit.layout.real, prev_segment=self._last_segment)
         segment = np.asarray(chunk.segment)
         if segment.size:
             self._last_segment = int(segment[-1])
-        cols = estimate_columns(self.run(rows))
-        cols["still"] = (self.flags & 1) != 0
-        cols["calibrating"] = (self.flags & 2) != 0
-        return cols
+        return self.run(rows)
 
     def step(self, sample: np.ndarray) -> np.ndarray:
         """One sample through ``ebike_improved_step``."""

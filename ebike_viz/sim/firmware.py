@@ -82,11 +82,13 @@ PYTHON = Firmware("python", PythonFirmware)
 
 
 class CFirmware:
-    """The C kit's paper observer (``ebike_observer_step``) and assist, via ctypes."""
+    """The C kit's paper observer (``ebike_observer_step``), or its improved estimator
+    (``ebike_improved_step``), and the assist command, via ctypes."""
 
-    def __init__(self, kit: Any, config: Config, rate_hz: int) -> None:
+    def __init__(self, kit: Any, config: Config, rate_hz: int, estimator: str = "paper") -> None:
         self.kit = kit  # a firmware.ckit.CKit
-        self.observer = kit.observer(config, nominal_step_us=round(1e6 / rate_hz))
+        self.observer = (kit.observer(config, nominal_step_us=round(1e6 / rate_hz))
+                         if estimator == "paper" else kit.improved(config))
 
     def __deepcopy__(self, memo: dict) -> CFirmware:
         other = object.__new__(CFirmware)
@@ -164,12 +166,17 @@ def build_kit(variant: str = "float") -> Any:
                                   f"{str(exc).splitlines()[0]}") from None
 
 
-def c_firmware(variant: str = "float") -> Firmware:
+def c_firmware(variant: str = "float", *, estimator: str = "paper") -> Firmware:
     """The C kit as the firmware: ``float`` (what a bike runs), ``double``, or a ``-fault``
-    build (``-DEBIKE_FAULT_FLIP_CENTRIPETAL``, for the tests that must see it)."""
+    build (``-DEBIKE_FAULT_FLIP_CENTRIPETAL``, for the tests that must see it); its
+    ``paper`` observer (``simulate --firmware c``) or its ``improved`` estimator drives."""
+    if estimator not in ("paper", "improved"):
+        raise SimulationError(f"the C kit has no estimator {estimator!r} (paper, improved)")
     kit = build_kit(variant)
-    return Firmware("c" if variant == "float" else f"c-{variant}",
-                    lambda config, rate_hz: CFirmware(kit, config, rate_hz), CFramer(kit))
+    name = "c" + ("" if variant == "float" else f"-{variant}") + (
+        "" if estimator == "paper" else f"-{estimator}")
+    return Firmware(name, lambda config, rate_hz: CFirmware(kit, config, rate_hz, estimator),
+                    CFramer(kit))
 
 
 def firmware_for(name: str | Firmware) -> Firmware:

@@ -84,3 +84,16 @@ def test_without_a_compiler_firmware_c_is_one_line_and_exit_2(monkeypatch, tmp_p
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and "C compiler" in err, err
     assert not (tmp_path / "ride.mcap").exists()
+
+
+def test_the_c_improved_estimator_as_firmware_against_its_shadow(tmp_path):
+    """Library only (``c_firmware(estimator="improved")``): the improved estimator drives the
+    motor; the replay's improved shadow is its Python twin, the difference the wire's rounding."""
+    sim = simulate("paper", duration_s=30.0, seed=3, firmware=c_firmware(estimator="improved"))
+    assert sim.firmware == "c-improved"
+    path = tmp_path / "improved.mcap"
+    write_recording(path, sim.stream, metadata={})
+    rec = replay(path, config=Config(), estimators=("improved",))
+    diff = rec.assist["improved"].motor_force_N - rec.samples.fw_motor_force_N
+    assert rms(diff) <= 0.05, rms(diff)
+    assert np.abs(rec.samples.fw_motor_force_N).max() > 10  # it did assist
