@@ -5,8 +5,8 @@
  *
  * Where it differs in form from the kernel, for float32 (docs/firmware.md, "float32"):
  * - durations (still blocks, the level standstill, time since the start, stale time) are
- *   whole microseconds, not sums of float seconds, and saturate where they stop mattering;
- *   the comparisons are the kernel's (block >= still_block_s, t < startup_average_s, ...);
+ *   whole microseconds, as the kernel's are whole nanoseconds (float seconds would not land
+ *   on the same sample), and saturate where they stop mattering;
  * - the gyro turn of step 4 is written as an increment, g += (k.g k - g)(1 - cos) - k x g sin,
  *   1 - cos = 2 sin^2(th/2): g cos th would round cos th next to 1 and the slow poles
  *   (a 2.8 s time constant, 280 steps at 100 Hz) would carry that rounding into g;
@@ -179,7 +179,7 @@ int ebike_improved_init(ebike_improved *est, const ebike_config *cfg,
     /* past this, the start-up blend is over and the average done: t need not grow */
     cap = r_max(icfg->startup_fast_s + icfg->startup_blend_s, icfg->startup_average_s);
     est->t_cap_us = to_us(cap) + 1u;
-    est->slow_us = to_us(icfg->startup_fast_s + icfg->startup_blend_s);
+    est->fast_us = to_us(icfg->startup_fast_s);
     ebike_assist_init(&est->assist, cfg);
     if (cal != NULL) {
         return ebike_improved_set_calibration(est, cal);
@@ -416,11 +416,11 @@ void ebike_improved_step(ebike_improved *est, const ebike_sample *s, ebike_outpu
             est->k++;
         }
         /* start-up: fast radius, then a linear blend of the radii to the slow ones */
-        if (est->p.startup_blend_s > 0) {
-            sb = ((real)est->t_us * R(1e-6) - est->p.startup_fast_s) / est->p.startup_blend_s;
+        if (est->p.startup_blend_s > 0) { /* t / 1e6, not t * 1e-6: exact at whole seconds */
+            sb = ((real)est->t_us / R(1e6) - est->p.startup_fast_s) / est->p.startup_blend_s;
             sb = r_min(R(1.0), r_max(R(0.0), sb));
         } else {
-            sb = (real)est->t_us * R(1e-6) >= est->p.startup_fast_s ? R(1.0) : R(0.0);
+            sb = est->t_us >= est->fast_us ? R(1.0) : R(0.0);
         }
         ra = (R(1.0) - sb) * est->p.startup_pole_radius_rad_s + sb * est->p.roll_pitch_pole_radius_rad_s;
         rb = (R(1.0) - sb) * est->p.startup_pole_radius_rad_s + sb * est->p.speed_pole_radius_rad_s;
@@ -476,10 +476,7 @@ void ebike_improved_step(ebike_improved *est, const ebike_sample *s, ebike_outpu
             est->g[1] = g2 + h * d2;
             est->g[2] = g3 + h * d3;
         }
-        /* Once the gains are slow (sb = 1). Strictly after fast + blend: the kernel's t is a
-         * double sum of the steps, 600 steps of 0.01 s make 5.99999999999992 s, and it starts
-         * one sample after 6 s; so does this at any rate that divides the time. */
-        if (est->t_us > est->slow_us && est->p.bias_integral_gain > 0) {
+        if (sb >= R(1.0) && est->p.bias_integral_gain > 0) {
             /* step 1b: in motion the bias follows the rotation rate the correction stands for,
              * dw = (dg x g) / |g|^2 (integral action, as Mahony's) */
             real gg = g1 * g1 + g2 * g2 + g3 * g3;

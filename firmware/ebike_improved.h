@@ -86,7 +86,7 @@ typedef struct {
     /* parameters, from init */
     ebike_improved_config p;
     ebike_real alpha, ell, thr2;
-    uint32_t max_gap_us, block_us, level_us, avg_us, stale_us, slow_us, t_cap_us;
+    uint32_t max_gap_us, block_us, level_us, avg_us, stale_us, fast_us, t_cap_us;
     ebike_assist assist;
     /* calibration: survives restarts */
     ebike_calibration cal;

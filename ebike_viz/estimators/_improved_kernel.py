@@ -51,7 +51,7 @@ N_PARAMS = 24
 X_G = 0  # ĝ (3), paper sensor frame
 X_ALPF = 3  # â_lpf
 X_V = 4  # v̂
-X_T = 5  # time since the (re)start, s
+X_T = 5  # time since the (re)start, whole ns (exact to 104 days)
 X_YAW = 6  # low-passed yaw rate
 X_KV = 7  # Kalman v
 X_KA = 8  # Kalman a
@@ -59,12 +59,12 @@ X_P00 = 9
 X_P01 = 10
 X_P11 = 11
 X_DIST = 12  # running mean of the disturbance |residual|, m/s²
-X_STALE_T = 13  # time the wheel speed has been stale, s (−1: not stale)
+X_STALE_T = 13  # time the wheel speed has been stale, whole ns (−1: not stale)
 X_M = 14  # running gyro mean (3), raw, bike frame
 X_S2 = 17  # running gyro spread², per axis
-X_BLK = 18  # block: sum (3), n, duration
+X_BLK = 18  # block: sum (3), n, duration (ns)
 X_PEND = 23  # pending block: sum (3), n, valid
-X_LVL = 28  # level accumulation: sum (3), n, duration
+X_LVL = 28  # level accumulation: sum (3), n, duration (ns)
 X_WF = 33  # low-passed ω1, ω2, for ω̇ (ω̇3 does not enter with r along Z_s)
 X_K = 35  # samples since the (re)start
 N_STATE = 36
@@ -152,6 +152,15 @@ def run(
     alpha = prm[P_ALPHA]
     ell = prm[P_ELL]
     thr2 = prm[P_STILL_SPREAD] * prm[P_STILL_SPREAD]
+    # Durations are sums of the integer steps, compared with whole-ns thresholds: a sum of
+    # float seconds lands on either side of a threshold by rounding (400 steps of 0.005 s make
+    # 1.99999999999998 s, 600 of 0.01 s 5.99999999999992 s), so a firmware counting µs would
+    # disagree by a sample at some rates (docs/firmware.md, "The improved estimator").
+    block_ns = round(prm[P_BLOCK] * 1e9)
+    level_ns = round(prm[P_LEVEL] * 1e9)
+    stale_ns = round(prm[P_STALE_WIN] * 1e9)
+    fast_ns = round(prm[P_FAST] * 1e9)
+    avg_ns = round(prm[P_AVG] * 1e9)
     rot = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
@@ -184,8 +193,8 @@ def run(
             x[X_BLK + 1] += wy
             x[X_BLK + 2] += wz
             x[X_BLK + 3] += 1.0
-            x[X_BLK + 4] += h
-            if x[X_BLK + 4] >= prm[P_BLOCK]:
+            x[X_BLK + 4] += step_ns[k]
+            if x[X_BLK + 4] >= block_ns:
                 # a block is used only once the next one completes too (not the moments
                 # before moving off)
                 if x[X_PEND + 4] > 0.0:
@@ -206,8 +215,8 @@ def run(
                 x[X_LVL + 1] += fy
                 x[X_LVL + 2] += fz
                 x[X_LVL + 3] += 1.0
-                x[X_LVL + 4] += h
-                if x[X_LVL + 4] >= prm[P_LEVEL]:
+                x[X_LVL + 4] += step_ns[k]
+                if x[X_LVL + 4] >= level_ns:
                     new = level_rotation(x[X_LVL], x[X_LVL + 1], x[X_LVL + 2])
                     # the filter's ĝ was in the uncalibrated frame (R was I): turn it along
                     _rotate_gravity_state(x, new)
@@ -255,10 +264,10 @@ def run(
 
         # -- step 6: stale wheel speed --------------------------------------------------------
         if stale[k]:
-            x[X_STALE_T] = 0.0 if (r or x[X_STALE_T] < 0.0) else x[X_STALE_T] + h
+            x[X_STALE_T] = 0.0 if (r or x[X_STALE_T] < 0.0) else x[X_STALE_T] + step_ns[k]
         else:
             x[X_STALE_T] = -1.0
-        clip_stale = stale[k] and x[X_STALE_T] < prm[P_STALE_WIN]
+        clip_stale = stale[k] and x[X_STALE_T] < stale_ns
 
         a17 = 0.0
         if r:
@@ -276,13 +285,13 @@ def run(
             x[X_P01] = 0.0
             x[X_P11] = prm[P_RA]
         else:
-            x[X_T] += h
+            x[X_T] += step_ns[k]
             x[X_K] += 1.0
             # start-up: fast radius, then a linear blend of the radii to the slow ones
             if prm[P_BLEND] > 0.0:
-                s = min(1.0, max(0.0, (x[X_T] - prm[P_FAST]) / prm[P_BLEND]))
+                s = min(1.0, max(0.0, (x[X_T] / 1e9 - prm[P_FAST]) / prm[P_BLEND]))
             else:
-                s = 1.0 if x[X_T] >= prm[P_FAST] else 0.0
+                s = 1.0 if x[X_T] >= fast_ns else 0.0
             ra = (1.0 - s) * prm[P_RADIUS_FAST] + s * prm[P_RADIUS_A]
             rb = (1.0 - s) * prm[P_RADIUS_FAST] + s * prm[P_RADIUS_B]
 
@@ -321,7 +330,7 @@ def run(
             d1 = sig * (e2 - e1w)
             d2 = -sig * (e1w + e2)
             d3 = -rb2 * e4
-            if x[X_T] < prm[P_AVG]:
+            if x[X_T] < avg_ns:
                 # step 7: right after a start ĝ is the (gyro-turned) mean of a − a_c, not
                 # one vibrating sample
                 kw = 1.0 / (x[X_K] + 1.0)

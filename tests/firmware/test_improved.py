@@ -194,3 +194,25 @@ def test_a_mirror_is_not_a_calibration(kit):
 
 def test_float_improved_fits_in_512_bytes(build_kit):
     assert build_kit("float").layout.improved_size <= 512
+
+
+@pytest.mark.parametrize("step_us", [5000, 4000, 1000])
+def test_other_rates_land_on_the_same_samples(kit, step_us):
+    """The still blocks, the levelling, the start-up average and blend, and the stale window
+    end on the same sample at 200, 250 and 1000 Hz: durations are whole µs in C and whole ns in
+    the kernel (a sum of float seconds ends 400 steps of 0.005 s at 1.99999999999998 s)."""
+    s = load_ride("paper.mcap").samples.select(slice(0, 1500))
+    s = dataclasses.replace(s, time_ns=s.time_ns[0] + np.arange(len(s)) * step_us * 1000)
+    # the 100 Hz ride on a faster clock: every duration scaled with it, so that the same
+    # standstill levels the mount and the blend ends within the ride
+    f = step_us / 10_000
+    imp = Config().improved
+    config = Config(improved=dataclasses.replace(imp, **{
+        k: getattr(imp, k) * f for k in (
+            "bias_time_constant_s", "still_block_s", "level_calibration_s", "startup_fast_s",
+            "startup_blend_s", "startup_average_s", "stale_speed_window_s",
+            "rejection_time_constant_s")}))
+    ref = improved_reference(s, config)
+    assert not ref.calibrating[-1] and ref.still.any()
+    est = kit.improved(config)
+    assert_same_as_python(est.run(c_samples(s, kit.layout.real)), est.flags, ref)

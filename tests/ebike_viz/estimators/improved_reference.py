@@ -58,7 +58,8 @@ class ReferenceImproved:
         c = self.c
         restart = (self.prev is None or seg != self.prev[1] or t_ns < self.prev[0]
                    or t_ns - self.prev[0] > round(self.max_gap * 1e9))
-        h = 0.0 if restart else (t_ns - self.prev[0]) * 1e-9
+        step_ns = 0 if restart else t_ns - self.prev[0]  # durations: whole ns, as the kernel
+        h = step_ns * 1e-9
         self.prev = (t_ns, seg)
         # step 1
         if restart:
@@ -70,8 +71,8 @@ class ReferenceImproved:
             self.m = self.m + k * d
         still = vm == 0.0 and self.s2 < c.still_gyro_spread_radps ** 2
         if still and not restart:
-            self.block = [self.block[0] + w_raw, self.block[1] + 1, self.block[2] + h]
-            if self.block[2] >= c.still_block_s:
+            self.block = [self.block[0] + w_raw, self.block[1] + 1, self.block[2] + step_ns]
+            if self.block[2] >= round(c.still_block_s * 1e9):
                 if self.pending is not None:
                     total, n = self.pending
                     self.bias_n += n
@@ -80,8 +81,8 @@ class ReferenceImproved:
                 self.pending = (self.block[0], self.block[1])
                 self.block = [np.zeros(3), 0.0, 0.0]
             if not self.calibrated:  # step 2
-                self.lvl = [self.lvl[0] + f, self.lvl[1] + 1, self.lvl[2] + h]
-                if self.lvl[2] >= c.level_calibration_s:
+                self.lvl = [self.lvl[0] + f, self.lvl[1] + 1, self.lvl[2] + step_ns]
+                if self.lvl[2] >= round(c.level_calibration_s * 1e9):
                     self.rot = level(self.lvl[0])
                     self.g = S @ self.rot @ S.T @ self.g
                     self.calibrated = True
@@ -100,20 +101,20 @@ class ReferenceImproved:
         ac = vm * np.array([-w[1], w[0], 0.0]) - np.cross(w, np.cross(w, r)) - np.cross(wdot, r)
         # step 6
         if stale:
-            self.stale_t = 0.0 if (restart or self.stale_t < 0) else self.stale_t + h
+            self.stale_t = 0 if (restart or self.stale_t < 0) else self.stale_t + step_ns
         else:
-            self.stale_t = -1.0
-        clip = stale and self.stale_t < c.stale_speed_window_s
+            self.stale_t = -1
+        clip = stale and self.stale_t < round(c.stale_speed_window_s * 1e9)
         if restart:  # step 7
             self.g = a - ac
-            self.alpf, self.v, self.t, self.dist, self.k = 0.0, vm, 0.0, 0.0, 0
+            self.alpf, self.v, self.t, self.dist, self.k = 0.0, vm, 0, 0.0, 0
             self.kf = np.array([vm, self.g[2] - a[2] + ac[2]])
             self.P = np.diag([c.speed_meas_var, c.accel_meas_var])
         else:
-            self.t += h
+            self.t += step_ns
             self.k += 1
-            blend = (self.t - c.startup_fast_s) / c.startup_blend_s if c.startup_blend_s else (
-                1.0 if self.t >= c.startup_fast_s else 0.0)
+            blend = (self.t / 1e9 - c.startup_fast_s) / c.startup_blend_s if c.startup_blend_s \
+                else (1.0 if self.t >= round(c.startup_fast_s * 1e9) else 0.0)
             s = min(1.0, max(0.0, blend))
             ra = (1 - s) * c.startup_pole_radius_rad_s + s * c.roll_pitch_pole_radius_rad_s
             rb = (1 - s) * c.startup_pole_radius_rad_s + s * c.speed_pole_radius_rad_s
@@ -137,7 +138,7 @@ class ReferenceImproved:
             dz[1] += self.alpha * e[2]  # eq. (7): α·(g3 − a_lpf − a3 + ac3)
             dz[2] += g[2] + ac[2] - a[2]  # eq. (8)
             dg = np.concatenate([La @ ew[:2], [dz[0]]])
-            if self.t < c.startup_average_s:  # running mean of a − a_c right after a start
+            if self.t < round(c.startup_average_s * 1e9):  # running mean of a − a_c right after a start
                 self.g = g + (a - ac - g) / (self.k + 1)
             else:
                 self.g = g + h * dg
