@@ -329,8 +329,8 @@ class _Bench:
             kin = _concat([p[1] for p in parts])
             records = np.concatenate([p[2] for p in parts])
             est = _concat([p[3] for p in parts])
-            wires = [p[4] for p in parts]
-            wire = None if any(w is None for w in wires) else np.concatenate(wires)
+            wires = [w for p in parts if (w := p[4]) is not None]
+            wire = np.concatenate(wires) if len(wires) == len(parts) else None
         else:
             kin, records = self.measure(0, n, ride)
             est = wire = None
