@@ -139,7 +139,7 @@ class LiveSource:
         from firmware_bridge.transport import LiveLink
 
         self.protocol = protocol
-        self.port = resolve_port(port) if port == "auto" else port
+        self.port = resolve_port(port, protocol=protocol) if port == "auto" else port
         self.baud = baud
         self.cadence_s = cadence_s
         self.description = f"port {self.port} at {baud} baud"

@@ -162,17 +162,29 @@ def list_ports(
     return ports
 
 
-def resolve_port(spec: str, *, ports: Sequence[PortInfo] | None = None) -> str:
-    """The port to open for ``spec``: ``"auto"`` picks the single likely bike.
+def resolve_port(spec: str, *, ports: Sequence[PortInfo] | None = None,
+                 protocol: str = "ebike-v1") -> str:
+    """The port to open for ``spec``: ``"auto"`` picks the single likely device.
 
-    Anything else (a device path, ``COM3``, a ``socket://`` URL, ...) is
-    returned unchanged.  Raises :class:`PortError` when ``"auto"`` finds no
-    likely bike or several.
+    For the bike's protocol that is the single likely bike (a known USB-UART
+    bridge); for ``vesc`` the single port with a VESC's USB ID that answers
+    FW_VERSION (a read-only request).  Anything else (a device path, ``COM3``,
+    a ``socket://`` URL, ...) is returned unchanged.  Raises
+    :class:`PortError` when ``"auto"`` finds none or several.
     """
     if spec.strip().lower() != AUTO:
         return spec
     if ports is None:
         ports = list_ports()
+    if protocol == "vesc":
+        vescs = vesc_ports(ports)
+        if len(vescs) == 1:
+            return next(iter(vescs))
+        if not vescs:
+            seen = ", ".join(p.summary() for p in ports) or "none"
+            raise PortError(f"no VESC answered among the serial ports ({seen}): check that it "
+                            "is powered and on USB, run `ebike-viz ports`, or pass --port")
+        raise PortError(f"several VESCs: {', '.join(vescs)}: pass --port to choose one")
     bikes = [p for p in ports if p.likely_bike]
     if len(bikes) == 1:
         return bikes[0].device

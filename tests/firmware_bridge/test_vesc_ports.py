@@ -7,7 +7,10 @@ import select
 import threading
 import tty
 
-from firmware_bridge.ports import PortInfo, ports_report, vesc_ports
+import pytest
+
+from firmware_bridge.errors import PortError
+from firmware_bridge.ports import PortInfo, ports_report, resolve_port, vesc_ports
 from firmware_bridge.vesc import commands as cmd
 from firmware_bridge.vesc.packet import encode_packet, split_packets
 
@@ -59,3 +62,20 @@ def test_ports_without_a_vesc_id_are_not_probed() -> None:
     finally:
         stop.set()
     assert bytes(asked) == b""
+
+
+def test_port_auto_with_device_vesc_picks_the_one_that_answers() -> None:
+    fw = cmd.encode_fw_version(cmd.FwVersion(6, 2, "60_MK6", bytes(12)))
+    vesc, stop_vesc, _ = answering_pty(encode_packet(fw))
+    other, stop_other, _ = answering_pty(None)
+    try:
+        ports = [PortInfo(device=d, description="ChibiOS/RT Virtual COM Port", vid=0x0483,
+                          pid=0x5740) for d in (vesc, other)]
+        assert resolve_port("auto", ports=ports, protocol="vesc") == vesc
+        with pytest.raises(PortError, match="no VESC answered"):
+            resolve_port("auto", ports=ports[1:], protocol="vesc")
+        with pytest.raises(PortError, match="no likely bike"):  # the bike's rule is unchanged
+            resolve_port("auto", ports=ports)
+    finally:
+        stop_vesc.set()
+        stop_other.set()
