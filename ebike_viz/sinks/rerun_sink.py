@@ -67,6 +67,8 @@ COALESCE_MAX_ROWS = 20_000
 #: How often a viewer output checks that its viewer still accepts connections.
 PROBE_EVERY_S = 5.0
 FILE_QUEUE_BLOCKS = 3
+#: Longest wait for the SDK to finish a file at the end.
+FILE_FLUSH_S = 15.0
 
 #: ("batch", entity, {timeline: times}, (archetype, {field: values}))  — rows that an
 #: output may gather with the next ones before sending (series, poses, link health)
@@ -239,7 +241,11 @@ class _Output:
     def _finish(self) -> None:
         self._send_pending()
         try:
-            self.rec.flush(timeout_sec=3.0 if self.drops else 120.0)
+            # a file's last flush drains what the SDK still holds (about a second even after a
+            # one-hour replay).  When its writer died (a full disk) the SDK's flush waits out
+            # its whole timeout instead of failing, so the wait is kept short; the file's
+            # footer then tells whether it is complete.
+            self.rec.flush(timeout_sec=3.0 if self.drops else FILE_FLUSH_S)
         except Exception as exc:
             why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             if self.drops:  # a viewer: say so and go on

@@ -98,7 +98,11 @@ def test_a_live_session_writes_only_read_only_requests_and_records_both_ways(tmp
         for _, channel, message in reader.iter_messages(log_time_order=False):
             by_topic.setdefault(channel.topic, []).append((message.publish_time, message.data))
     assert b"".join(d for _, d in by_topic[TX_TOPIC]) == bytes(vesc.received)
-    assert sum(len(d) for _, d in by_topic[RAW_TOPIC]) == vesc.emulator.stats.bytes_written
+    # every reply the session read is recorded; the emulator may have answered the last
+    # requests after the session stopped reading (one poll cycle of replies at most)
+    recorded = sum(len(d) for _, d in by_topic[RAW_TOPIC])
+    written = vesc.emulator.stats.bytes_written
+    assert recorded <= written and written - recorded <= 2 * 110, (recorded, written)
     tx_times = [t for t, _ in by_topic[TX_TOPIC]]
     assert tx_times == sorted(tx_times)
     info = inspect_path(rec)
