@@ -122,13 +122,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             f"unknown scenario {text_name!r}; built in: {', '.join(builtin_names())}, "
             "or give the path of a .toml profile"
         )
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(f"scenario file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"cannot read scenario file {path}: {exc}") from None
-    return scenario_from_toml(text, source=str(path), default_name=path.stem)
+    from ebike_viz.config import read_toml  # the file checks configs get (BOM, size, nesting)
+
+    data = read_toml(path, what="scenario file", error=ScenarioError)
+    return scenario_from_dict(data, source=str(path), default_name=path.stem)
 
 
 def scenario_from_toml(text: str, *, source: str = "scenario", default_name: str = "custom") -> Scenario:

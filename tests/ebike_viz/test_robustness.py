@@ -378,6 +378,17 @@ def test_a_scenario_file_that_cannot_be_used_gets_one_line(tmp_path, capsys, cas
     assert not (tmp_path / "x.mcap").exists()
 
 
+def test_a_scenario_file_with_a_bom_is_accepted(tmp_path, capsys):
+    profile = Path(__file__).resolve().parents[2] / "ebike_viz" / "sim" / "examples" / \
+        "hill_repeats.toml"
+    sc = tmp_path / "bom.toml"
+    sc.write_bytes(b"\xef\xbb\xbf" + profile.read_bytes())
+    code, _, err = cli(capsys, "simulate", "--scenario", sc, "--duration", "3", "--out",
+                       tmp_path / "x.bin")
+    assert code == 0, err
+    assert (tmp_path / "x.bin").stat().st_size > 1000
+
+
 # -- 6. Ctrl-C during start-up ------------------------------------------------------------------
 
 
