@@ -27,6 +27,7 @@ No file, port, clock or print; numpy plus the filter's package.
 from __future__ import annotations
 
 import importlib.util
+from abc import ABC, abstractmethod
 
 import numpy as np
 
@@ -55,7 +56,7 @@ def _installed(package: str) -> bool:
         return False
 
 
-class _QuaternionFilter:
+class _QuaternionFilter(ABC):
     """Shared part: restarts, the sample loop, and the attitude-only :class:`Estimates`."""
 
     name = ""
@@ -71,11 +72,13 @@ class _QuaternionFilter:
         self._prev_time_ns = None
         self._prev_segment = None
 
+    @abstractmethod
     def _start(self, gyro: np.ndarray, accel: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """The first quaternion (w, x, y, z) after a (re)start."""
 
+    @abstractmethod
     def _step(self, gyro: np.ndarray, accel: np.ndarray, dt_s: float) -> np.ndarray:
-        raise NotImplementedError
+        """The next quaternion after a step of ``dt_s``."""
 
     def process(self, chunk: SampleChunk) -> Estimates:
         t = np.asarray(chunk.time_ns, np.int64)

@@ -23,6 +23,7 @@ import ctypes
 import os
 import shutil
 import subprocess
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -462,26 +463,59 @@ class CKit:
         return CImproved(self, self.config(config), self.improved_config(config), cal)
 
 
-class CObserver:
-    """An ``ebike_observer`` in host memory: ``step`` one sample or ``run`` many."""
+class _CEstimator(ABC):
+    """An estimator's C state in host memory, and what both C estimators share: copying it,
+    chunks of SI samples (the segment carried across calls), one-sample steps."""
 
-    def __init__(self, kit: CKit, config: object) -> None:
+    _step_fn = ""  # the C step function's name
+
+    def __init__(self, kit: CKit, size: int) -> None:
         self.kit = kit
-        # numpy memory: 8-byte aligned, like a static ebike_observer on the device
-        self._mem_array = np.zeros(-(-kit.layout.observer_size // 8), np.float64)
+        # numpy memory: 8-byte aligned, like a static estimator struct on the device
+        self._mem_array = np.zeros(-(-size // 8), np.float64)
         self._mem = self._mem_array.ctypes.data
-        rc = kit.lib.ebike_observer_init(self._mem, ctypes.byref(config))
-        if rc != 0:
-            raise CKitError(f"ebike_observer_init returned {rc}")
         self._last_segment: int | None = None
 
-    def __deepcopy__(self, memo: dict) -> CObserver:
+    def __deepcopy__(self, memo: dict) -> _CEstimator:
         """A copy of the C state (plain data: the struct holds no pointers) on the same build."""
         other = object.__new__(type(self))
         other.__dict__.update(self.__dict__)
         other._mem_array = self._mem_array.copy()
         other._mem = other._mem_array.ctypes.data
         return other
+
+    @abstractmethod
+    def run(self, samples: np.ndarray) -> np.ndarray:
+        """Step through ``samples`` (``sample_dtype``) with the estimator's batch function."""
+
+    def process_outputs(self, chunk: object) -> np.ndarray:
+        """As ``process``, but the ``ebike_outputs`` rows themselves."""
+        rows = c_samples(chunk, self.kit.layout.real, prev_segment=self._last_segment)
+        segment = np.asarray(chunk.segment)
+        if segment.size:
+            self._last_segment = int(segment[-1])
+        return self.run(rows)
+
+    def step(self, sample: np.ndarray) -> np.ndarray:
+        """One sample (a ``sample_dtype`` scalar or 1-row array) through the C step function."""
+        s = np.ascontiguousarray(np.reshape(sample, 1))
+        if s.dtype != self.kit.layout.sample:
+            raise CKitError(f"sample is {s.dtype}, this build takes {self.kit.layout.sample}")
+        out = np.zeros(1, self.kit.layout.outputs)
+        getattr(self.kit.lib, self._step_fn)(self._mem, s.ctypes.data, out.ctypes.data)
+        return out[0]
+
+
+class CObserver(_CEstimator):
+    """An ``ebike_observer`` in host memory: ``step`` one sample or ``run`` many."""
+
+    _step_fn = "ebike_observer_step"
+
+    def __init__(self, kit: CKit, config: object) -> None:
+        super().__init__(kit, kit.layout.observer_size)
+        rc = kit.lib.ebike_observer_init(self._mem, ctypes.byref(config))
+        if rc != 0:
+            raise CKitError(f"ebike_observer_init returned {rc}")
 
     def reset(self) -> None:
         self.kit.lib.ebike_observer_reset(self._mem)
@@ -515,45 +549,19 @@ class CObserver:
         """
         return estimate_columns(self.process_outputs(chunk))
 
-    def process_outputs(self, chunk: object) -> np.ndarray:
-        """As :meth:`process`, but the ``ebike_outputs`` rows themselves."""
-        rows = c_samples(chunk, self.kit.layout.real, prev_segment=self._last_segment)
-        segment = np.asarray(chunk.segment)
-        if segment.size:
-            self._last_segment = int(segment[-1])
-        return self.run(rows)
 
-    def step(self, sample: np.ndarray) -> np.ndarray:
-        """One sample (a ``sample_dtype`` scalar or 1-row array) through ebike_observer_step."""
-        s = np.ascontiguousarray(np.reshape(sample, 1))
-        if s.dtype != self.kit.layout.sample:
-            raise CKitError(f"sample is {s.dtype}, this build takes {self.kit.layout.sample}")
-        out = np.zeros(1, self.kit.layout.outputs)
-        self.kit.lib.ebike_observer_step(self._mem, s.ctypes.data, out.ctypes.data)
-        return out[0]
-
-
-class CImproved:
+class CImproved(_CEstimator):
     """An ``ebike_improved`` in host memory: ``step`` one sample, ``run`` or ``process`` many."""
 
+    _step_fn = "ebike_improved_step"
+
     def __init__(self, kit: CKit, config: object, icfg: object, cal: object | None) -> None:
-        self.kit = kit
-        self._mem_array = np.zeros(-(-kit.layout.improved_size // 8), np.float64)
-        self._mem = self._mem_array.ctypes.data
+        super().__init__(kit, kit.layout.improved_size)
         rc = kit.lib.ebike_improved_init(self._mem, ctypes.byref(config), ctypes.byref(icfg),
                                          None if cal is None else ctypes.byref(cal))
         if rc != 0:
             raise CKitError(f"ebike_improved_init returned {rc}")
-        self._last_segment: int | None = None
         self.flags = np.zeros(0, np.uint8)  # of the last run: bit 0 still, bit 1 calibrating
-
-    def __deepcopy__(self, memo: dict) -> CImproved:
-        """A copy of the C state (plain data: the struct holds no pointers) on the same build."""
-        other = object.__new__(type(self))
-        other.__dict__.update(self.__dict__)
-        other._mem_array = self._mem_array.copy()
-        other._mem = other._mem_array.ctypes.data
-        return other
 
     def reset(self) -> None:
         """The next sample restarts the filter; the calibration stays."""
@@ -606,23 +614,6 @@ class CImproved:
         cols["still"] = (self.flags & 1) != 0
         cols["calibrating"] = (self.flags & 2) != 0
         return cols
-
-    def process_outputs(self, chunk: object) -> np.ndarray:
-        """As :meth:`process`, but the ``ebike_outputs`` rows themselves (flags in ``flags``)."""
-        rows = c_samples(chunk, self.kit.layout.real, prev_segment=self._last_segment)
-        segment = np.asarray(chunk.segment)
-        if segment.size:
-            self._last_segment = int(segment[-1])
-        return self.run(rows)
-
-    def step(self, sample: np.ndarray) -> np.ndarray:
-        """One sample through ``ebike_improved_step``."""
-        s = np.ascontiguousarray(np.reshape(sample, 1))
-        if s.dtype != self.kit.layout.sample:
-            raise CKitError(f"sample is {s.dtype}, this build takes {self.kit.layout.sample}")
-        out = np.zeros(1, self.kit.layout.outputs)
-        self.kit.lib.ebike_improved_step(self._mem, s.ctypes.data, out.ctypes.data)
-        return out[0]
 
 
 def c_samples(samples: object, real: type = np.float64, *, prev_segment: int | None = None
