@@ -86,14 +86,14 @@ def run_replay(
     """Replay a recording or raw capture into ``outputs``; returns the summary."""
     path = Path(path)
     check_outputs(outputs, inputs=[path])
-    make_estimators(list(estimators), config)  # unknown names fail before any output opens
+    runners = make_estimators(list(estimators), config)  # bad names fail before outputs open
     source = ReplaySource(path, protocol=protocol)
     decoder = make_decoder(source.protocol, mount=config.imu_mount)
     sinks = _open(outputs, SinkOptions(live=False, say=say, estimators=tuple(estimators),
                                        protocol=source.protocol))
     if not sinks:
         say("no output chosen (--no-viewer without --save or --csv): only the summary is printed")
-    return run_pipeline(source, config=config, sinks=sinks, estimators=estimators, speed=speed,
+    return run_pipeline(source, config=config, sinks=sinks, estimators=runners, speed=speed,
                         progress=progress, stop=stop, decoder=decoder)
 
 
@@ -120,7 +120,7 @@ def run_live(
     ``poll_rate_hz``: how often a polling protocol asks its device (None: its default)."""
     stop = stop or threading.Event()
     check_outputs(outputs)
-    make_estimators(list(estimators), config)
+    runners = make_estimators(list(estimators), config)  # bad names fail before the port opens
     # the session enables the decoder's write path; a read-only protocol (v1) has none
     decoder = make_decoder(protocol, mount=config.imu_mount, poll=True, poll_rate_hz=poll_rate_hz)
     folder = (record_dir or default_record_dir()) if record else None
@@ -173,7 +173,7 @@ def run_live(
                 status.update(block)
 
         state = {"said_recording": False}
-        summary = run_pipeline(source, config=config, sinks=sinks, estimators=estimators,
+        summary = run_pipeline(source, config=config, sinks=sinks, estimators=runners,
                                duration_s=duration_s, stop=stop, on_block=on_block,
                                decoder=decoder)
     except BaseException:

@@ -26,7 +26,12 @@ from typing import Protocol
 
 from ebike_viz.assist import assist_for
 from ebike_viz.config import Config
-from ebike_viz.estimators.base import DEFAULT_ESTIMATORS, estimator_status, make_estimators
+from ebike_viz.estimators.base import (
+    DEFAULT_ESTIMATORS,
+    Estimator,
+    estimator_status,
+    make_estimators,
+)
 from ebike_viz.progress import Progress
 from ebike_viz.ride import RideBlock, RideEvent
 from ebike_viz.ride.align import EstimateAligner
@@ -162,7 +167,7 @@ def run_pipeline(
     *,
     config: Config,
     sinks: Sequence[Sink],
-    estimators: Sequence[str] = DEFAULT_ESTIMATORS,
+    estimators: Sequence[str] | Sequence[Estimator] = DEFAULT_ESTIMATORS,
     speed: float | None = None,
     duration_s: float | None = None,
     progress: Progress | None = None,
@@ -175,15 +180,19 @@ def run_pipeline(
     ``speed``: replay pacing (1.0 = real time); None runs as fast as possible.
     ``duration_s``: stop a live session after this many seconds.  ``stop``:
     set it (e.g. from a SIGINT handler) to end cleanly; queued data is still
-    processed and everything is flushed.  ``decoder``: the decoder instance
-    (default: built from the source's protocol).  Returns the summary.
+    processed and everything is flushed.  ``estimators``: names, or estimators already
+    built (the app builds them before any output opens, so that a bad name or setting
+    fails first, and once).  ``decoder``: the decoder instance (default: built from the
+    source's protocol).  Returns the summary.
     """
     stop = stop or threading.Event()
+    runners = [e for e in estimators if not isinstance(e, str)]
+    if len(runners) != len(estimators):
+        runners = make_estimators([str(e) for e in estimators], config)
     summary = Summary(source.description, recording=getattr(source, "recording_path", None),
-                      estimators=list(estimators), protocol=source.protocol)
+                      estimators=[e.name for e in runners], protocol=source.protocol)
     guarded = [_Guarded(s, summary) for s in sinks]
     stream = decoder or make_decoder(source.protocol, mount=config.imu_mount)
-    runners = make_estimators(list(estimators), config)
     aligner = EstimateAligner()
     pacer = _Pacer(speed, stop) if speed else None
     state = _RunState()
