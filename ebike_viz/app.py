@@ -49,13 +49,17 @@ def check_outputs(outputs: Sequence[tuple[str, str]], *, inputs: Sequence[Path] 
         if name in _NOT_FILES:
             continue
         key = _key(Path(target))
-        if key in ins:
-            raise UsageError(f"the {name} output {target} is the input {ins[key]}: writing it "
-                             "would destroy the recording; choose another file name")
+        _refuse_input(key, ins, f"the {name} output {target}")
         if key in seen:
             raise UsageError(f"the {name} and {seen[key]} outputs are both {target}: "
                              "give each its own file")
         seen[key] = name
+
+
+def _refuse_input(key: str, inputs: dict[str, Path], what: str) -> None:
+    if key in inputs:
+        raise UsageError(f"{what} is the input {inputs[key]}: writing it would destroy the "
+                         "recording; choose another file name")
 
 
 def _key(path: Path) -> str:
@@ -288,7 +292,7 @@ def run_calibrate(
     if out.exists() and not force:
         raise UsageError(f"{out} already exists: choose another name, or pass --force")
     if source is not None:
-        check_outputs([("csv", str(out))], inputs=[Path(source)])
+        _refuse_input(_key(out), {_key(Path(source)): Path(source)}, f"--out {out}")
     # measure afresh, whatever calibration the configuration already holds
     measure = dataclasses.replace(config, improved=dataclasses.replace(
         config.improved, mount_calibration="auto"))

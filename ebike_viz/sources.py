@@ -139,6 +139,7 @@ class LiveSource:
         from firmware_bridge.transport import LiveLink
 
         self.protocol = protocol
+        self.discarded = False  # close() removed a recording that received nothing
         self.port = resolve_port(port, protocol=protocol) if port == "auto" else port
         self.baud = baud
         self.cadence_s = cadence_s
@@ -236,8 +237,6 @@ class LiveSource:
             if discard_if_empty and self.recorder.raw_messages == 0:
                 self.recorder.path.unlink(missing_ok=True)
                 self.discarded = True
-
-    discarded = False
 
 
 class SimulatedPort:

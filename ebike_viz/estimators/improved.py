@@ -184,6 +184,7 @@ class ImprovedEstimator:
         self._prev_time_ns: int | None = None
         self._prev_segment: int | None = None
         self._changes: list[tuple[int, str]] = []
+        self._reported: str | None = None  # the calibration state :meth:`status` last saw
 
     # -- the Estimator protocol ------------------------------------------------------------------
 
@@ -242,8 +243,6 @@ class ImprovedEstimator:
             now = "calibrating" if calibrating[k] else state
             self._changes.append((int(t[k]), self._text(now)))
         self._reported = state
-
-    _reported: str | None = None
 
     def _text(self, state: str) -> str:
         cal = self.calibration

@@ -281,6 +281,11 @@ _PALETTE = [((220, 60, 60), (60, 110, 230)), ((240, 150, 20), (40, 170, 170)),
             ((170, 60, 200), (40, 170, 80)), ((200, 200, 60), (120, 80, 40))]
 _FIRMWARE = ((250, 170, 170), (160, 190, 250))
 _GREY = (150, 150, 150)
+def _series_colors(n: int) -> list[tuple[int, int, int]]:
+    """``n`` distinct colours from the palette, for a group of series."""
+    return [_PALETTE[k % len(_PALETTE)][k // len(_PALETTE) % 2] for k in range(n)]
+
+
 #: The estimator that shadows the firmware: its assist view has the parts of eq. (2) and
 #: the difference to the firmware's command; the others show their command.
 SHADOW = "paper"
@@ -461,8 +466,7 @@ class RerunSink(Sink):
             self._seen.add(key)
             names = [f"{k} ({name})" for k in st.values]
             out.append(_lines(bp.estimator(name), names,
-                              [_PALETTE[k % len(_PALETTE)][k // len(_PALETTE) % 2]
-                               for k in range(len(names))]))
+                              _series_colors(len(names))))
         for series in block.series:
             key = f"series:{series.name}"
             if key in self._seen:
@@ -470,8 +474,7 @@ class RerunSink(Sink):
             self._seen.add(key)
             names = list(series.columns)
             out.append(_lines(bp.device(series.name), names,
-                              [_PALETTE[k % len(_PALETTE)][k // len(_PALETTE) % 2]
-                               for k in range(len(names))]))
+                              _series_colors(len(names))))
             if not self._device_view:
                 self._device_view = True
                 out.append(("blueprint", "", None, bp.default_blueprint(device_values=True)))
