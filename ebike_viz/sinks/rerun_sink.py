@@ -252,6 +252,9 @@ class _Output:
                 self._say(f"the {self.name} did not receive everything: {why}")
             else:  # a file: it is incomplete, the sink must not put it in place
                 self.error = f"the file could not be finished ({why})"
+                # and the SDK's disconnect would wait for its dead writer for ever: the
+                # stream is left to be dropped with the process
+                return
         self.rec.disconnect()
 
     def _drain(self) -> None:
